@@ -63,6 +63,149 @@ stages:
       - reports/data/demos.json:
           cache: false
 
+  demos_heldout:
+    # demonstrations at the generalisation levels (L2 swapped texture pools, L3 held-out shapes and
+    # textures): the captioner's and reward's out-of-distribution test sets, never trained on
+    cmd: >-
+      python -m pipelines.demos --params params.yaml demos.out_dir=data/demos_heldout
+      demos.metrics=reports/data/demos_heldout.json demos.levels=[L2,L3] demos.episodes=3
+      demos.seed_start=50000 demos.mcap_per_task=0
+    deps:
+      - pipelines/demos.py
+      - pipelines/datasets/demos.py
+      - pipelines/datasets/subgoals.py
+      - pipelines/config.py
+      - pipelines/tasks
+      - pipelines/sim
+      - conf/suite
+    params:
+      - demos
+      - sim
+      - suite
+      - profile
+    outs:
+      - data/demos_heldout
+    metrics:
+      - reports/data/demos_heldout.json:
+          cache: false
+
+  pretrain_vision:
+    cmd: python -m pipelines.pretrain_vision --params params.yaml
+    deps:
+      - pipelines/pretrain_vision.py
+      - pipelines/models/vision.py
+      - pipelines/models/training.py
+      - pipelines/models/__init__.py
+      - pipelines/datasets/scenes.py
+      - data/scenes
+    params:
+      - pretrain_vision
+      - seed
+    outs:
+      - models/vision
+      - reports/figures/vision_learning_curve.png
+      - reports/curves/vision_learning_curve.json
+      - reports/curves/vision_learning_curve.csv
+    plots:
+      - reports/curves/vision_learning_curve_train.csv:
+          cache: false
+          x: step
+      - reports/curves/vision_learning_curve_eval.csv:
+          cache: false
+          x: step
+    metrics:
+      - reports/metrics/vision.json:
+          cache: false
+
+  train_gcmp:
+    cmd: python -m pipelines.train_gcmp --params params.yaml
+    deps:
+      - pipelines/train_gcmp.py
+      - pipelines/models
+      - pipelines/perception
+      - pipelines/datasets/refexp.py
+      - pipelines/datasets/scenes.py
+      - models/vision
+      - data/refexp
+      - data/scenes
+    params:
+      - gcmp
+      - seed
+      - profile
+    outs:
+      - models/gcmp
+      - reports/figures/gcmp_learning_curve.png
+      - reports/curves/gcmp_learning_curve.json
+      - reports/curves/gcmp_learning_curve.csv
+    plots:
+      - reports/curves/gcmp_learning_curve_train.csv:
+          cache: false
+          x: step
+      - reports/curves/gcmp_learning_curve_eval.csv:
+          cache: false
+          x: step
+    metrics:
+      - reports/metrics/gcmp.json:
+          cache: false
+
+  train_captioner:
+    cmd: python -m pipelines.train_captioner --params params.yaml
+    deps:
+      - pipelines/train_captioner.py
+      - pipelines/models
+      - pipelines/datasets/demos.py
+      - models/vision
+      - data/demos
+      - data/demos_heldout
+    params:
+      - captioner
+      - seed
+      - profile
+    outs:
+      - models/captioner
+      - reports/figures/captioner_learning_curve.png
+      - reports/curves/captioner_learning_curve.json
+      - reports/curves/captioner_learning_curve.csv
+    plots:
+      - reports/curves/captioner_learning_curve_train.csv:
+          cache: false
+          x: step
+      - reports/curves/captioner_learning_curve_eval.csv:
+          cache: false
+          x: step
+    metrics:
+      - reports/metrics/captioner.json:
+          cache: false
+
+  train_reward:
+    cmd: python -m pipelines.train_reward --params params.yaml
+    deps:
+      - pipelines/train_reward.py
+      - pipelines/models
+      - pipelines/datasets/demos.py
+      - models/vision
+      - data/demos
+      - data/demos_heldout
+    params:
+      - reward
+      - seed
+      - profile
+    outs:
+      - models/reward
+      - reports/figures/reward_learning_curve.png
+      - reports/curves/reward_learning_curve.json
+      - reports/curves/reward_learning_curve.csv
+    plots:
+      - reports/curves/reward_learning_curve_train.csv:
+          cache: false
+          x: step
+      - reports/curves/reward_learning_curve_eval.csv:
+          cache: false
+          x: step
+    metrics:
+      - reports/metrics/reward.json:
+          cache: false
+
   index:
     cmd: python -m pipelines.index --params params.yaml
     deps:

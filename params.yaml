@@ -213,5 +213,362 @@ demos:
   preset: null
   encoder_threads: null
   mcap_per_task: 1
+pretrain_vision:
+  scenes_dir: data/scenes
+  out_dir: models/vision
+  metrics: reports/metrics/vision.json
+  checkpoint_dir: .checkpoints/pretrain_vision
+  curve: reports/curves/vision_learning_curve
+  figure: reports/figures/vision_learning_curve.png
+  eval_batch_size: 32
+  background_weight: 0.3
+  augment:
+    max_shift_px: 8
+  model:
+    stem_channels:
+    - 32
+    - 64
+    dim: 128
+    layers: 2
+    heads: 4
+    mlp_ratio: 2.0
+    dropout: 0.0
+    min_pixels: 6
+    box_head: true
+  train:
+    max_steps: 700
+    max_minutes: 6.0
+    batch_size: 16
+    lr: 0.002
+    weight_decay: 0.05
+    warmup_steps: 30
+    schedule: cosine
+    min_lr_ratio: 0.05
+    grad_clip: 1.0
+    seed: 0
+    log_every: 10
+    eval_every: 100
+    checkpoint_every: 100
+    keep_checkpoints: 2
+    resume: true
+    progress: true
+    threads: 2
+gcmp:
+  refexp_dir: data/refexp
+  scenes_dir: data/scenes
+  out_dir: models/gcmp
+  metrics: reports/metrics/gcmp.json
+  checkpoint_dir: .checkpoints/gcmp
+  curve: reports/curves/gcmp_learning_curve
+  figure: reports/figures/gcmp_learning_curve.png
+  seed: 0
+  threads: 2
+  train_limit: null
+  cache_features: true
+  model:
+    vision_source: models/vision
+    freeze_vision: true
+    save_vision: true
+    merge: 2
+    projector: mlp
+    lm_source: config
+    lm:
+      d_model: 128
+      d_kv: 32
+      d_ff: 384
+      num_layers: 3
+      num_decoder_layers: 2
+      num_heads: 4
+      dropout_rate: 0.0
+      feed_forward_proj: gated-gelu
+    init_embeddings: minilm
+    tokenizer: wordpiece
+    prompt: Given the image, please answer the coordinate of {query}
+    max_prompt_tokens: 48
+    answer_format: location
+    offset_bins: 16
+    size_bins: 64
+    size_min: 8.0
+    size_max: 72.0
+    max_boxes: 6
+    aux_weight: 0.5
+    box_readout: features
+    tag_heads:
+    - texture
+    - colour
+    - shape
+    max_text_tokens: 64
+  lora:
+    r: 8
+    alpha: 16
+    dropout: 0.05
+    target_modules:
+    - q
+    - v
+    train_modules:
+    - projector
+    - pointer_q
+    - pointer_k
+    - aux
+    - box_readout
+  simple:
+    enabled: true
+    kinds:
+    - name
+    train:
+      max_steps: 500
+      max_minutes: 5.0
+      batch_size: 32
+      lr: 0.0015
+      weight_decay: 0.01
+      warmup_steps: 30
+      schedule: cosine
+      min_lr_ratio: 0.1
+      grad_clip: 1.0
+      seed: 0
+      log_every: 10
+      eval_every: 100
+      checkpoint_every: 100
+      keep_checkpoints: 2
+      resume: true
+      progress: true
+      threads: 2
+  adapt:
+    kinds:
+    - name
+    - attribute
+    - spatial
+    - knowledge
+    lora_lr_scale: 1.0
+    modules_lr_scale: 0.5
+    train:
+      max_steps: 1000
+      max_minutes: 12.0
+      batch_size: 32
+      lr: 0.002
+      weight_decay: 0.01
+      warmup_steps: 30
+      schedule: cosine
+      min_lr_ratio: 0.1
+      grad_clip: 1.0
+      seed: 0
+      log_every: 10
+      eval_every: 200
+      checkpoint_every: 200
+      keep_checkpoints: 2
+      resume: true
+      progress: true
+      threads: 2
+  eval:
+    splits:
+    - test_simple_id
+    - test_complex_id
+    - test_simple_ood
+    - test_complex_ood
+    perceptors:
+    - gcmp
+    - classical
+    - ground_truth
+    iou:
+    - 0.3
+    - 0.5
+    - 0.75
+    batch_size: 64
+    val_queries: 160
+    latency_queries: 40
+    limit: null
+captioner:
+  demos_dir: data/demos/lerobot
+  heldout_dir: data/demos_heldout/lerobot
+  repo_id: local/vima_demos
+  camera: top
+  out_dir: models/captioner
+  metrics: reports/metrics/captioner.json
+  checkpoint_dir: .checkpoints/captioner
+  curve: reports/curves/captioner_learning_curve
+  figure: reports/figures/captioner_learning_curve.png
+  test_per_task: 2
+  clips: true
+  eval_batch_size: 32
+  eval_episodes: null
+  tag_heads:
+  - texture
+  - shape
+  rename_objects: 0.5
+  samples: 5
+  target_sub_instruction_accuracy: 0.9
+  model:
+    frames: 6
+    image_size:
+    - 128
+    - 256
+    vision_source: models/vision
+    select_cells: 20
+    pool: 2
+    merge:
+    - 4
+    - 8
+    cell_dim: 128
+    git_source: config
+    git:
+      hidden_size: 192
+      num_hidden_layers: 3
+      num_attention_heads: 4
+      intermediate_size: 576
+      hidden_dropout_prob: 0.1
+      attention_probs_dropout_prob: 0.1
+      max_position_embeddings: 128
+    tie_embeddings: true
+    tokenizer: words
+    max_new_tokens: 80
+    frame_deltas: true
+    pad_frames: false
+    keyframes:
+      rest_threshold: 0.1
+      min_rest: 3
+      motion_threshold: 1.0
+      min_gap: 8
+  train:
+    max_steps: 3000
+    max_minutes: 7.5
+    batch_size: 16
+    lr: 0.001
+    weight_decay: 0.01
+    warmup_steps: 40
+    schedule: cosine
+    min_lr_ratio: 0.05
+    grad_clip: 1.0
+    seed: 0
+    log_every: 10
+    eval_every: 200
+    checkpoint_every: 200
+    keep_checkpoints: 2
+    resume: true
+    progress: true
+    threads: 1
+  lora:
+    enabled: true
+    r: 8
+    alpha: 16
+    dropout: 0.05
+    target_modules:
+    - query
+    - value
+    train_modules:
+    - image_encoder.reduce
+    - visual_projection
+    - img_temporal_embedding
+    train:
+      max_steps: 1000
+      max_minutes: 2.0
+      batch_size: 16
+      lr: 0.0005
+      weight_decay: 0.0
+      warmup_steps: 10
+      schedule: cosine
+      min_lr_ratio: 0.05
+      grad_clip: 1.0
+      seed: 0
+      log_every: 10
+      eval_every: 200
+      checkpoint_every: 200
+      keep_checkpoints: 2
+      resume: true
+      progress: true
+      threads: 1
+reward:
+  demos_dir: data/demos/lerobot
+  heldout_dir: data/demos_heldout/lerobot
+  repo_id: local/vima_demos
+  camera: top
+  out_dir: models/reward
+  metrics: reports/metrics/reward.json
+  checkpoint_dir: .checkpoints/reward
+  curve: reports/curves/reward_learning_curve
+  figure: reports/figures/reward_learning_curve.png
+  test_per_task: 2
+  extended: true
+  foreign_negatives: 0.25
+  rename_objects: 0.5
+  tag_heads:
+  - texture
+  - shape
+  eval_batch_size: 64
+  eval_pairs: null
+  target_agreement: 0.9
+  model:
+    image_size:
+    - 128
+    - 256
+    vision_source: models/vision
+    pool: 2
+    select_cells: 32
+    pooler:
+      dim: 128
+      layers: 2
+      heads: 4
+      mlp_ratio: 2.0
+      dropout: 0.0
+    clip_source: config
+    text:
+      hidden_size: 128
+      num_hidden_layers: 2
+      num_attention_heads: 4
+      intermediate_size: 384
+      max_position_embeddings: 32
+    projection_dim: 128
+    logit_scale_init: 2.6592
+    tokenizer: words
+    max_text_tokens: 32
+    pair_weight: 1.0
+    contrastive_weight: 0.5
+  train:
+    max_steps: 2000
+    max_minutes: 5.0
+    batch_size: 32
+    lr: 0.001
+    weight_decay: 0.01
+    warmup_steps: 30
+    schedule: cosine
+    min_lr_ratio: 0.05
+    grad_clip: 1.0
+    seed: 0
+    log_every: 10
+    eval_every: 200
+    checkpoint_every: 200
+    keep_checkpoints: 2
+    resume: true
+    progress: true
+    threads: 1
+  lora:
+    enabled: false
+    r: 8
+    alpha: 16
+    dropout: 0.05
+    target_modules:
+    - q_proj
+    - v_proj
+    train_modules:
+    - visual_projection
+    - text_projection
+    - logit_scale
+    train:
+      max_steps: 100
+      max_minutes: 1.0
+      batch_size: 32
+      lr: 0.0005
+      weight_decay: 0.0
+      warmup_steps: 10
+      schedule: cosine
+      min_lr_ratio: 0.05
+      grad_clip: 1.0
+      seed: 0
+      log_every: 10
+      eval_every: 50
+      checkpoint_every: 50
+      keep_checkpoints: 2
+      resume: true
+      progress: true
+      threads: 1
 profile: default
 seed: 0

@@ -15,6 +15,10 @@ defaults:
   - scenes: default
   - refexp: default
   - demos: default
+  - pretrain_vision: default
+  - gcmp: default
+  - captioner: default
+  - reward: default
   - _self_
   - experiment: null
 

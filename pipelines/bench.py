@@ -5,12 +5,17 @@ Commands:
     python -m pipelines.bench sim --episodes 20 --cores 0
     python -m pipelines.bench planning            # reports/bench/planning.json
     python -m pipelines.bench data                # reports/bench/data.json
+    python -m pipelines.bench models --cores all  # reports/bench/models.json (vision, GCMP, captioner, reward)
 
 ``sim`` measures render frames/s per camera (RGB and segmentation), physics steps/s, and oracle
 episodes/s per task, all in one process pinned to one core (``--cores``, a comma list of CPU ids;
 ``--cores all`` to not pin). An oracle episode counts everything a user pays for: sampling,
 building the MuJoCo model, settling, prompt-asset images, both cameras rendered after every
 action, and the success check.
+
+``models`` times training steps (samples/s) and single-query inference (ms) of the vision tower,
+GCMP, the captioner and the reward at their configured sizes, with the trained weights under
+models/ when they exist (:mod:`pipelines.models.bench`, :mod:`pipelines.models.bench_multireact`).
 """
 
 from __future__ import annotations
@@ -144,7 +149,7 @@ def _write(name: str, result: dict) -> Path:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pipelines.bench", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=["sim", "planning", "data"])
+    ap.add_argument("what", choices=["sim", "planning", "data", "models"])
     ap.add_argument("--episodes", type=int, default=20, help="oracle episodes per task (sim)")
     ap.add_argument("--tasks", default="", help="comma list of tasks (sim; default all)")
     ap.add_argument("--cores", default="0", help="CPU ids to pin to, or 'all' (default: one core, 0)")
@@ -162,6 +167,13 @@ def main(argv: list[str] | None = None) -> int:
                   **bench_sim(args.episodes, tasks=[t for t in args.tasks.split(",") if t] or None)}
     elif args.what == "planning":
         result = {"benchmark": "planning", **meta, **bench_planning()}
+    elif args.what == "models":
+        from pipelines.models.bench import bench_models
+        from pipelines.models.bench_multireact import bench_captioner_reward
+
+        threads = max(1, len(cores)) if args.cores != "all" else 2
+        result = {"benchmark": "models", **meta, **bench_models(threads=threads),
+                  **{k: v for k, v in bench_captioner_reward(threads=threads).items() if k != "threads"}}
     else:
         from pipelines.datasets.demos import bench_demos
         from pipelines.refexp import bench_refexp

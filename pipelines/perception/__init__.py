@@ -1,7 +1,8 @@
 """Perceptors behind one interface (:class:`~pipelines.perception.base.Perceptor`).
 
-``make_perceptor(name, **kw)`` builds one by name: ``ground_truth`` now; ``classical`` and
-``gcmp`` join the registry when they are written.
+``make_perceptor(name, **kw)`` builds one by name: ``ground_truth`` (simulator metadata + a
+keyword parser), ``classical`` (colour / shape heuristics over the pixels, the detector + CLIP
+stand-in) and ``gcmp`` (the trained perceptor in models/gcmp, loaded on first use).
 
 Example:
     >>> make_perceptor("ground_truth").name
@@ -9,7 +10,7 @@ Example:
     >>> make_perceptor("nope")
     Traceback (most recent call last):
     ...
-    KeyError: "unknown perceptor 'nope'; valid perceptors: ['ground_truth']"
+    KeyError: "unknown perceptor 'nope'; valid perceptors: ['classical', 'gcmp', 'ground_truth']"
 """
 
 from __future__ import annotations
@@ -20,8 +21,23 @@ from typing import Any
 from pipelines.perception.base import Detection, ObjectInfo, PerceptionContext, Perceptor
 from pipelines.perception.ground_truth import GroundTruthPerceptor
 
+
+def _classical(**kw: Any) -> Perceptor:
+    from pipelines.perception.classical import ClassicalPerceptor
+
+    return ClassicalPerceptor(**kw)
+
+
+def _gcmp(**kw: Any) -> Perceptor:
+    from pipelines.perception.gcmp import GCMPPerceptor
+
+    return GCMPPerceptor(**kw)
+
+
 #: name -> factory(**kw) -> Perceptor
 PERCEPTORS: dict[str, Callable[..., Perceptor]] = {
+    "classical": _classical,
+    "gcmp": _gcmp,
     "ground_truth": GroundTruthPerceptor,
 }
 

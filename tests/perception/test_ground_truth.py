@@ -59,6 +59,8 @@ def test_parse_query_reports_unknown_words():
 def test_registry():
     p = make_perceptor("ground_truth")
     assert isinstance(p, Perceptor) and p.name == "ground_truth"
-    with pytest.raises(KeyError, match="valid perceptors: \\['ground_truth'\\]"):
+    with pytest.raises(KeyError, match="valid perceptors: \\['classical', 'gcmp', 'ground_truth'\\]"):
         make_perceptor("gcmp_typo")
-    assert "ground_truth" in PERCEPTORS
+    assert {"ground_truth", "classical", "gcmp"} <= set(PERCEPTORS)
+    assert make_perceptor("classical").name == "classical"
+    assert make_perceptor("gcmp", model_dir="/nonexistent").name == "gcmp"  # loads lazily, on first locate

@@ -1,0 +1,101 @@
+# Stage `train_captioner` (pipelines/train_captioner.py): MultiReAct's video captioner, GIT over key frames of
+# a demonstration video + learned temporal embedding, generating "1. <sub-instruction> 2. ...".
+# Default profile: small GIT built from config on the frozen pretrained tower (models/vision); phase `base`
+# trains it, phase `lora` adapts it with LoRA on attention. Budget: 9.5 of the 40 training minutes on 2 cores
+# (reward 5, vision pretraining + GCMP the rest).
+# Paper profile overrides (conf/experiment/paper.yaml):
+#   captioner.model.git_source: microsoft/git-base-vatex   (or a local copy), captioner.model.vision_source: git,
+#   captioner.model.tokenizer: microsoft/git-base-vatex, captioner.model.frames: 6, captioner.train.max_steps: 0
+#   (no base phase: the checkpoint is frozen), captioner.lora.train: {max_steps: 3000, max_minutes: null,
+#   batch_size: 16, lr: 1.0e-4, threads: null}.
+demos_dir: ${demos.out_dir}/lerobot     # input: the demos stage's LeRobot dataset (train + held-out episodes)
+heldout_dir: data/demos_heldout/lerobot # input: demos at other levels (stage demos_heldout: L2, L3); skipped if absent
+repo_id: ${demos.repo_id}               # LeRobot repo id stored in both datasets
+camera: top                             # which camera's video the captioner reads (top | front)
+out_dir: models/captioner               # config.json, tokenizer/, model.safetensors, adapter/, metrics.json (rewritten)
+metrics: reports/metrics/captioner.json       # headline figures for DVC (a copy of the overall numbers in out_dir/metrics.json)
+checkpoint_dir: .checkpoints/captioner  # base/ and lora/ periodic checkpoints; a killed run resumes from the newest
+curve: reports/curves/captioner_learning_curve   # learning curve as <curve>.csv and <curve>.json
+figure: reports/figures/captioner_learning_curve.png
+test_per_task: 2                        # last N episodes (by seed) of every task held out for evaluation
+clips: true                             # also train on every contiguous run of sub-goals of an episode
+eval_batch_size: 32                     # videos per generate() call
+eval_episodes: null                     # held-out episodes decoded at curve points (null = all; the final eval uses all)
+tag_heads: [texture, shape]             # object tags: the tower's texture / shape class names of each token, as word
+                                        # embeddings (OSCAR-style); [] = none
+rename_objects: 0.5                     # share of training batches whose texture / (non-base) shape names are permuted
+                                        # in captions and tags alike (counterfactual names: copy the tags, don't memorise)
+samples: 5                              # predicted vs reference captions written to metrics.json per set
+target_sub_instruction_accuracy: 0.9    # the issue's target on test_id (reported, never lowered)
+model:                                  # pipelines.models.captioner.CaptionerConfig
+  frames: 6                             # key frames per video (GIT num_image_with_embedding); 5 moves + the start
+  image_size: [128, 256]                # (H, W) of the demo frames
+  vision_source: models/vision          # models/vision (the pretrain_vision stage's tower) | git (paper) | scratch
+  select_cells: 20                      # image tokens per frame: the pooled cells most likely showing an object now or in
+                                        # the previous frame (tower's foreground head), one shared projector; 0 = merge
+  pool: 2                               # average the 16x32 tower cells over 2x2 blocks before selecting (8x16 blocks)
+  merge: [4, 8]                         # select_cells 0 only: tower cells (rows, cols) concatenated into one token
+  cell_dim: 128                         # per-cell projector width (= image token width when selecting)
+  git_source: config                    # config (small GIT from `git`) | hub id / local path of a GIT checkpoint
+  git:                                  # transformers.GitConfig fields of the small text decoder
+    hidden_size: 192
+    num_hidden_layers: 3
+    num_attention_heads: 4
+    intermediate_size: 576
+    hidden_dropout_prob: 0.1
+    attention_probs_dropout_prob: 0.1
+    max_position_embeddings: 128        # caption tokens (the longest list here is ~60 words)
+  tie_embeddings: true                  # GIT's output layer shares the word embeddings (object tags can be copied out)
+  tokenizer: words                      # words (case-preserving word level, trained on the training captions) | path / hub id
+  max_new_tokens: 80                    # generation limit
+  frame_deltas: true                    # join each frame's tower features with their change since the previous frame
+  pad_frames: false                     # false: a video with fewer key frames feeds fewer frames (batches bucketed by length)
+  keyframes:                            # pipelines.models.captioner.keyframe_indices (pixels only, as at inference)
+    rest_threshold: 0.1                 # mean abs frame difference (0-255) below which the scene rests
+    min_rest: 3                         # a rest lasts more than this many frame pairs
+    motion_threshold: 1.0               # the first difference above this starts the first action
+    min_gap: 8                          # frames between two key frames at least
+train:                                  # phase `base` (pipelines.models.training.TrainConfig); max_steps 0 skips it
+  max_steps: 3000                       # optimizer steps at most (~0.25 s each here with 1 thread: the minutes bind)
+  max_minutes: 7.5                      # wall-clock budget; the lr decay follows whichever budget is nearer its end
+  batch_size: 16                        # videos per process per step
+  lr: 1.0e-3                            # AdamW peak learning rate
+  weight_decay: 0.01
+  warmup_steps: 40
+  schedule: cosine
+  min_lr_ratio: 0.05
+  grad_clip: 1.0
+  seed: ${seed}
+  log_every: 10                         # steps per learning-curve row
+  eval_every: 200                       # steps per held-out evaluation (curve points)
+  checkpoint_every: 200                 # steps per checkpoint
+  keep_checkpoints: 2
+  resume: true
+  progress: true
+  threads: 1                            # torch threads per process: 1 measured faster than 2 on the shared 2-core box
+                                        # (small matrices; 2 threads spin under load)
+lora:                                   # phase `lora`: peft LoRA on the text decoder's attention
+  enabled: true
+  r: 8                                  # LoRA rank
+  alpha: 16                             # LoRA scaling numerator (scale = alpha / r)
+  dropout: 0.05
+  target_modules: [query, value]        # GIT text attention projections (the tower's attention is not touched)
+  train_modules: [image_encoder.reduce, visual_projection, img_temporal_embedding]  # trained beside LoRA
+  train:                                # TrainConfig of the LoRA phase
+    max_steps: 1000
+    max_minutes: 2.0
+    batch_size: 16
+    lr: 5.0e-4
+    weight_decay: 0.0
+    warmup_steps: 10
+    schedule: cosine
+    min_lr_ratio: 0.05
+    grad_clip: 1.0
+    seed: ${seed}
+    log_every: 10
+    eval_every: 200
+    checkpoint_every: 200
+    keep_checkpoints: 2
+    resume: true
+    progress: true
+    threads: 1

@@ -1,0 +1,96 @@
+# Stage `train_reward` (pipelines/train_reward.py): MultiReAct's reward, a CLIP-style dual encoder scoring
+# (frame, assertion); r_t = 1/N when the positive assertion scores at least the negative one.
+# Default profile: small CLIP text tower + a [CLS] pooler over the frozen pretrained tower (models/vision),
+# trained from scratch (no LoRA: there is no pretrained text tower to adapt). Budget: 5 of the 40 training
+# minutes on 2 cores (captioner 9.5, vision pretraining + GCMP the rest).
+# Paper profile overrides (conf/experiment/paper.yaml):
+#   reward.model.clip_source: openai/clip-vit-base-patch32 (or a local copy), reward.model.vision_source: clip,
+#   reward.model.tokenizer: openai/clip-vit-base-patch32, reward.model.max_text_tokens: 77,
+#   reward.train.max_steps: 0, reward.lora.enabled: true, reward.lora.train: {max_steps: 3000, max_minutes: null,
+#   batch_size: 64, lr: 1.0e-4, threads: null}.
+demos_dir: ${demos.out_dir}/lerobot     # input: the demos stage's LeRobot dataset (train + held-out episodes)
+heldout_dir: data/demos_heldout/lerobot # input: demos at other levels (stage demos_heldout: L2, L3); skipped if absent
+repo_id: ${demos.repo_id}               # LeRobot repo id stored in both datasets
+camera: top                             # which camera's frames the reward reads (top | front)
+out_dir: models/reward                  # config.json, tokenizer/, model.safetensors, (adapter/), metrics.json (rewritten)
+metrics: reports/metrics/reward.json       # headline figures for DVC (a copy of the overall numbers in out_dir/metrics.json)
+checkpoint_dir: .checkpoints/reward     # base/ (and lora/) periodic checkpoints; a killed run resumes from the newest
+curve: reports/curves/reward_learning_curve     # learning curve as <curve>.csv and <curve>.json
+figure: reports/figures/reward_learning_curve.png
+test_per_task: 2                        # last N episodes (by seed) of every task held out (same split as the captioner)
+extended: true                          # also train on later / earlier boundaries whose truth follows from the labels
+foreign_negatives: 0.25                 # share of training frames paired with another episode's assertion (holds: no)
+rename_objects: 0.5                     # share of training batches whose texture / (non-base) shape names are permuted
+                                        # in assertions and tags alike (counterfactual names: copy the tags)
+tag_heads: [texture, shape]             # object tags: the tower's texture / shape class names of each token, as the
+                                        # text tower's word embeddings (OSCAR-style); [] = none
+eval_batch_size: 64                     # frames per forward pass when evaluating
+eval_pairs: null                        # held-out pairs judged at curve points (null = all)
+target_agreement: 0.9                   # the issue's target on test_id (reported, never lowered)
+model:                                  # pipelines.models.reward.RewardConfig
+  image_size: [128, 256]                # (H, W) of the frames
+  vision_source: models/vision          # models/vision (the pretrain_vision stage's tower) | clip (paper) | scratch
+  pool: 2                               # tower cells averaged over 2 x 2 blocks: 16x32 -> 8x16
+  select_cells: 32                      # blocks kept as tokens: the most object-like (tower's foreground head); 0 = all 128
+  pooler:                               # trainable transformer over [CLS ; merged cells] (CLIP's pooler_output = CLS)
+    dim: 128
+    layers: 2
+    heads: 4
+    mlp_ratio: 2.0
+    dropout: 0.0
+  clip_source: config                   # config (small CLIP from `text`) | hub id / local path of a CLIP checkpoint
+  text:                                 # transformers.CLIPTextConfig fields of the small text tower
+    hidden_size: 128
+    num_hidden_layers: 2
+    num_attention_heads: 4
+    intermediate_size: 384
+    max_position_embeddings: 32
+  projection_dim: 128                   # shared image / text embedding width
+  logit_scale_init: 2.6592              # log of the initial inverse temperature (CLIP's 1 / 0.07)
+  tokenizer: words                      # words (case-preserving, trained on the assertions) | path / hub id
+  max_text_tokens: 32                   # assertions are truncated to this many tokens
+  pair_weight: 1.0                      # weight of the positive-vs-negative cross-entropy (the reward's decision)
+  contrastive_weight: 0.5               # weight of the in-batch image-text contrastive loss
+train:                                  # pipelines.models.training.TrainConfig; max_steps 0 skips the full training
+  max_steps: 2000                       # optimizer steps at most (~0.2 s each here with 1 thread: the minutes bind)
+  max_minutes: 5.0                      # wall-clock budget; the lr decay follows whichever budget is nearer its end
+  batch_size: 32                        # frames per process per step
+  lr: 1.0e-3                            # AdamW peak learning rate
+  weight_decay: 0.01
+  warmup_steps: 30
+  schedule: cosine
+  min_lr_ratio: 0.05
+  grad_clip: 1.0
+  seed: ${seed}
+  log_every: 10                         # steps per learning-curve row
+  eval_every: 200                       # steps per held-out evaluation (curve points)
+  checkpoint_every: 200                 # steps per checkpoint
+  keep_checkpoints: 2
+  resume: true
+  progress: true
+  threads: 1                            # torch threads per process: 1 measured faster than 2 on the shared 2-core box
+lora:                                   # peft LoRA on CLIP's attention (paper profile); off by default
+  enabled: false
+  r: 8                                  # LoRA rank
+  alpha: 16                             # LoRA scaling numerator (scale = alpha / r)
+  dropout: 0.05
+  target_modules: [q_proj, v_proj]      # CLIP attention projections (text tower; vision tower too in the paper profile)
+  train_modules: [visual_projection, text_projection, logit_scale]  # trained beside LoRA
+  train:                                # TrainConfig of the LoRA phase
+    max_steps: 100
+    max_minutes: 1.0
+    batch_size: 32
+    lr: 5.0e-4
+    weight_decay: 0.0
+    warmup_steps: 10
+    schedule: cosine
+    min_lr_ratio: 0.05
+    grad_clip: 1.0
+    seed: ${seed}
+    log_every: 10
+    eval_every: 50
+    checkpoint_every: 50
+    keep_checkpoints: 2
+    resume: true
+    progress: true
+    threads: 1

@@ -1,0 +1,912 @@
+"""MultiReAct's video captioner: a demonstration video -> its numbered list of sub-instructions.
+
+Architecture: GIT (transformers' :class:`~transformers.GitForCausalLM`) over ``frames`` frames
+of the video, with GIT's learned temporal (frame-index) embedding, generating
+``"1. put the red block into the blue bowl 2. rotate the ..."``; peft LoRA on the text
+decoder's attention (``query``, ``value``).
+
+- ``paper`` profile (``git_source`` = a published GIT checkpoint by hub id or local path, e.g.
+  ``microsoft/git-base-vatex``, ``vision_source: git``): GIT's own CLIP image encoder and
+  tokenizer; frames are resized to its input size and normalised with CLIP's statistics; the
+  checkpoint is frozen and LoRA + the visual projection + the temporal embeddings are trained.
+- default profile (``git_source: config``): a small GIT built from ``git`` (no weights exist
+  offline). GIT's image encoder cannot take our pretrained tower (a CLIP ViT module is
+  expected), so :class:`TowerFrameEncoder` replaces ``git.image_encoder``: the frozen tower
+  from ``models/vision`` (pretrained on dense per-cell simulator labels: that is where the
+  dense auxiliary loss of the from-scratch experiments lives) turns each frame into 16 x 32
+  cell features; with ``frame_deltas`` each cell also carries its change since the previous
+  frame (what moved); cells are averaged over ``pool`` x ``pool`` blocks and the
+  ``select_cells`` blocks most likely to show an object now or in the previous frame (the
+  tower's foreground head) become the frame's image tokens, through one shared projector plus
+  a row / column embedding (``select_cells: 0`` instead concatenates ``merge`` neighbouring
+  cells per token). With ``tags`` (OSCAR-style object tags) each token also carries the
+  tower's texture / shape class probabilities, which :class:`TagProjection` (in place of GIT's
+  visual projection) turns into the word embeddings of the class names ("red swirl", "letter
+  A"), shared with GIT's output layer (``tie_embeddings``), so naming an object is copying its
+  tags. GIT adds its temporal embedding to every frame's tokens, as for its CLIP features.
+  The tower is frozen, so the stage computes its features once per frame and feeds them
+  instead of pixels (``pixel_values`` may be images (B, K, 3, H, W) or feature maps
+  (B, K, C, gh, gw): the encoder tells them apart by the channel count); a video may have
+  fewer than ``frames`` frames (the image-token count follows). Training: the whole small GIT
+  (phase ``base``), then LoRA on its attention with the image side (projector, visual
+  projection, temporal embeddings) (phase ``lora``) - the paper's recipe in miniature.
+
+Which frames: :func:`keyframe_indices` finds, from the pixels alone, the frames at which the
+scene rests between actions (the tool returns out of view after every pick-and-place: runs of
+near-identical frames), plus the first and the last frame; :func:`select_frames` keeps
+``frames`` of them (evenly, first and last included) or pads by repeating the last (the scene
+stays as it ends). Sweeps, whose spatula never leaves the view between pushes, give fewer key
+frames than actions.
+
+Saved (:meth:`Captioner.save_pretrained`): ``config.json``, ``tokenizer/``, ``model.safetensors``
+(every non-LoRA weight, the tower's included, under the un-wrapped names) and ``adapter/``
+(peft's ``save_pretrained``: the LoRA weights alone).
+
+The MultiReAct tool: :func:`video_captioning` (frames array in, list of sub-instructions out).
+
+Example:
+    >>> format_caption(["put the red block into the blue bowl", "rotate the L-shaped block 90 degrees"])
+    '1. put the red block into the blue bowl 2. rotate the L-shaped block 90 degrees'
+    >>> parse_caption("1. put the red block into the blue bowl 2 . rotate it 3.")
+    ['put the red block into the blue bowl', 'rotate it']
+    >>> m = caption_metrics([["a b c", "d e"]], [["a b c", "d f"]])
+    >>> m["exact_match"], m["sub_instruction_accuracy"], round(m["token_f1"], 3)
+    (0.0, 0.5, 0.857)
+    >>> select_frames([0, 20, 41], 5), select_frames(list(range(0, 80, 10)), 4)
+    ([0, 20, 41, 41, 41], [0, 20, 50, 70])
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+CONFIG_FILE = "config.json"
+WEIGHTS_FILE = "model.safetensors"
+ADAPTER_DIR = "adapter"
+TOKENIZER_DIR = "tokenizer"
+PAD, UNK, BOS, EOS = "[PAD]", "[UNK]", "[CLS]", "[SEP]"
+CLIP_MEAN, CLIP_STD = (0.48145466, 0.4578275, 0.40821073), (0.26862954, 0.26130258, 0.27577711)
+
+
+# ------------------------------------------------------------------------------ captions as text
+def format_caption(sub_instructions: Sequence[str]) -> str:
+    """The numbered list the captioner is trained to write: ``"1. a 2. b"``."""
+    return " ".join(f"{k}. {s.strip()}" for k, s in enumerate(sub_instructions, 1))
+
+
+_ITEM = re.compile(r"(?:^|\s)\d+\s?\.(?=\s|$)")
+
+
+def parse_caption(text: Any) -> list[str]:
+    """Sub-instructions of a generated numbered list (never raises; empty items are dropped)."""
+    try:
+        parts = _ITEM.split(" " + str(text))
+        return [re.sub(r"\s+", " ", p).strip() for p in parts if p.strip()]
+    except Exception:  # noqa: BLE001 - a tool must not crash the agent
+        return []
+
+
+def normalize_text(text: str) -> str:
+    """Lower case, single spaces, ``l - shaped`` -> ``l-shaped`` (BERT-style decoders split hyphens)."""
+    t = re.sub(r"\s*-\s*", "-", str(text).lower())
+    return re.sub(r"\s+", " ", t).strip()
+
+
+def build_word_tokenizer(corpus: Sequence[str]):
+    """A case-preserving word-level tokenizer (whitespace split) over ``corpus`` + the list numbers.
+
+    Special tokens: ``[PAD]`` 0, ``[UNK]`` 1, ``[CLS]`` 2 (begin), ``[SEP]`` 3 (end); decoding joins
+    words with single spaces, so a caption round-trips exactly.
+
+    >>> tok = build_word_tokenizer(["put the red block"])
+    >>> tok.decode(tok("1. put the red cube")["input_ids"])
+    '1. put the red [UNK]'
+    """
+    from tokenizers import Tokenizer, models, pre_tokenizers
+    from transformers import PreTrainedTokenizerFast
+
+    words: dict[str, None] = {}
+    for text in list(corpus) + [f"{k}." for k in range(1, 21)]:
+        words.update(dict.fromkeys(str(text).split()))
+    vocab = {t: i for i, t in enumerate([PAD, UNK, BOS, EOS, *sorted(words)])}
+    t = Tokenizer(models.WordLevel(vocab=vocab, unk_token=UNK))
+    t.pre_tokenizer = pre_tokenizers.WhitespaceSplit()
+    return PreTrainedTokenizerFast(tokenizer_object=t, unk_token=UNK, pad_token=PAD, bos_token=BOS,
+                                   eos_token=EOS, cls_token=BOS, sep_token=EOS)
+
+
+def _bos(tok) -> int:
+    return tok.bos_token_id if tok.bos_token_id is not None else tok.cls_token_id
+
+
+def _eos(tok) -> int:
+    return tok.eos_token_id if tok.eos_token_id is not None else tok.sep_token_id
+
+
+# ------------------------------------------------------------------------------ metrics
+def token_f1(pred: str, ref: str) -> float:
+    """Bag-of-words F1 of two texts (normalised)."""
+    p, r = normalize_text(pred).split(), normalize_text(ref).split()
+    if not p and not r:
+        return 1.0
+    common = sum((Counter(p) & Counter(r)).values())
+    if common == 0:
+        return 0.0
+    prec, rec = common / len(p), common / len(r)
+    return 2 * prec * rec / (prec + rec)
+
+
+def corpus_bleu(preds: Sequence[str], refs: Sequence[str], max_n: int = 4) -> float:
+    """Corpus BLEU-``max_n`` (Papineni et al.: clipped n-gram precisions, geometric mean, brevity
+    penalty), one reference per prediction, on normalised words; 0 when an order has no match."""
+    matches, totals = [0] * max_n, [0] * max_n
+    plen = rlen = 0
+    for p, r in zip(preds, refs, strict=True):
+        pw, rw = normalize_text(p).split(), normalize_text(r).split()
+        plen, rlen = plen + len(pw), rlen + len(rw)
+        for n in range(1, max_n + 1):
+            pc = Counter(tuple(pw[i:i + n]) for i in range(len(pw) - n + 1))
+            rc = Counter(tuple(rw[i:i + n]) for i in range(len(rw) - n + 1))
+            matches[n - 1] += sum((pc & rc).values())
+            totals[n - 1] += max(len(pw) - n + 1, 0)
+    if plen == 0 or min(matches) == 0:
+        return 0.0
+    log_p = sum(math.log(m / t) for m, t in zip(matches, totals, strict=True)) / max_n
+    bp = 1.0 if plen > rlen else math.exp(1 - rlen / plen)
+    return bp * math.exp(log_p)
+
+
+_SLOTS = [  # (kind, pattern): the sub-instruction templates of pipelines.datasets.subgoals
+    ("put_back", re.compile(r"^put the (?P<obj>.+) back where it was$")),
+    ("put_in", re.compile(r"^put the (?P<obj>.+?) into the (?P<target>.+)$")),
+    ("put_on", re.compile(r"^put the (?P<obj>.+?) on the (?P<target>.+)$")),
+    ("rotate", re.compile(r"^rotate the (?P<obj>.+?) (?P<target>-?\d+ degrees.*)$")),
+    ("sweep_into", re.compile(r"^sweep the (?P<obj>.+?) into the (?P<target>.+)$")),
+    ("push_onto", re.compile(r"^push the (?P<obj>.+?) onto the (?P<target>.+)$")),
+    ("push_to", re.compile(r"^push the (?P<obj>.+?) to (?P<target>.+)$")),
+    ("move_to", re.compile(r"^move the (?P<obj>.+?) to (?P<target>.+)$")),
+]
+
+
+def sub_instruction_slots(text: str) -> tuple[str, str, str]:
+    """(kind, moved object, target) of a sub-instruction ("", "", "" when no template fits).
+
+    >>> sub_instruction_slots("put the red swirl block into the blue bowl")
+    ('put_in', 'red swirl block', 'blue bowl')
+    """
+    t = normalize_text(text)
+    for kind, pat in _SLOTS:
+        m = pat.match(t)
+        if m:
+            return kind, m.group("obj"), m.groupdict().get("target") or ""
+    return "", "", ""
+
+
+def caption_metrics(preds: Sequence[Sequence[str]], refs: Sequence[Sequence[str]]) -> dict[str, float]:
+    """Exact match of the whole list, per-sub-instruction accuracy (position-wise, over the
+    reference items), count accuracy, mean token F1 of the joined lists and corpus BLEU-4; plus,
+    position-wise, how often each slot of the template is right (kind of move, moved object,
+    target: :func:`sub_instruction_slots`) - where the captions go wrong.
+
+    Texts are compared normalised (:func:`normalize_text`).
+    """
+    if len(preds) != len(refs):
+        raise ValueError(f"caption_metrics: {len(preds)} predictions for {len(refs)} references")
+    n = len(refs)
+    if n == 0:
+        return {"episodes": 0}
+    exact = items = hits = count = 0
+    slots = np.zeros(3)
+    f1s = []
+    for p, r in zip(preds, refs, strict=True):
+        pn, rn = [normalize_text(x) for x in p], [normalize_text(x) for x in r]
+        exact += pn == rn
+        count += len(pn) == len(rn)
+        items += len(rn)
+        hits += sum(a == b for a, b in zip(pn, rn, strict=False))
+        for a, b in zip(pn, rn, strict=False):
+            slots += [x == y and y != "" for x, y in zip(sub_instruction_slots(a), sub_instruction_slots(b),
+                                                          strict=True)]
+        f1s.append(token_f1(format_caption(p), format_caption(r)))
+    k = max(items, 1)
+    return {"episodes": n, "sub_instructions": items, "exact_match": exact / n,
+            "sub_instruction_accuracy": hits / k, "count_accuracy": count / n,
+            "kind_accuracy": float(slots[0] / k), "object_accuracy": float(slots[1] / k),
+            "target_accuracy": float(slots[2] / k),
+            "token_f1": float(np.mean(f1s)),
+            "bleu4": corpus_bleu([format_caption(p) for p in preds], [format_caption(r) for r in refs])}
+
+
+# ------------------------------------------------------------------------------ frames
+def keyframe_indices(video: np.ndarray, rest_threshold: float = 0.1, min_rest: int = 3,
+                     motion_threshold: float = 1.0, min_gap: int = 8, stride: int = 2) -> list[int]:
+    """The frames at which the scene rests between actions, plus the first and the last.
+
+    A rest is a run of more than ``min_rest`` consecutive frames whose mean absolute difference
+    (0-255 scale, on every ``stride``-th pixel) stays below ``rest_threshold`` (the tool is out
+    of view and nothing moves); runs before the first motion (a difference above
+    ``motion_threshold``), within ``min_gap`` frames of the previous key frame, or touching the
+    end are not counted. Works on decoded (lossy) video: compression noise is ~0.01-0.05.
+
+    >>> v = np.zeros((40, 8, 8, 3), np.uint8); v[5:15, 0] = np.arange(10)[:, None, None] * 20
+    >>> v[25:35, 1] = np.arange(10)[:, None, None] * 20; v[35:, 1] = 180
+    >>> keyframe_indices(v, stride=1)
+    [0, 15, 39]
+    """
+    v = np.asarray(video)
+    if v.ndim != 4 or len(v) == 0:
+        raise ValueError(f"keyframe_indices: expected (T, H, W, 3) frames, got shape {v.shape}")
+    t = len(v)
+    if t == 1:
+        return [0]
+    small = v[:, ::stride, ::stride].astype(np.int16)
+    d = np.abs(np.diff(small, axis=0)).mean(axis=(1, 2, 3))
+    moving = np.nonzero(d > motion_threshold)[0]
+    k = int(moving[0]) if len(moving) else len(d)
+    keys = [0]
+    while k < len(d):
+        if d[k] < rest_threshold:
+            j = k
+            while j < len(d) and d[j] < rest_threshold:
+                j += 1
+            if j - k >= min_rest and j < len(d) and k - keys[-1] > min_gap:
+                keys.append(int(k))
+            k = j
+        else:
+            k += 1
+    if t - 1 - keys[-1] > min_gap or len(keys) == 1:
+        keys.append(t - 1)
+    else:
+        keys[-1] = t - 1  # a rest just before the end is the final state
+    return keys
+
+
+def select_frames(keyframes: Sequence[int], k: int, pad: bool = True) -> list[int]:
+    """``k`` of the key frames: evenly spaced ones (first and last kept), or all of them when there
+    are fewer, padded by repeating the last (the scene stays as it ends) unless ``pad`` is False."""
+    kf = list(keyframes)
+    if not kf:
+        raise ValueError("select_frames: no key frames")
+    if len(kf) >= k:
+        pos = np.linspace(0, len(kf) - 1, k).round().astype(int)
+        return [kf[p] for p in pos]
+    return kf + [kf[-1]] * (k - len(kf)) if pad else kf
+
+
+# ------------------------------------------------------------------------------ configuration
+@dataclass
+class CaptionerConfig:
+    """Everything needed to rebuild a captioner (saved as config.json; one knob per field)."""
+
+    frames: int = 6                            # frames per video (GIT's num_image_with_embedding)
+    image_size: tuple[int, int] = (128, 256)   # (H, W) of the demo frames
+    vision_source: str = "models/vision"       # our VisionEncoder folder | "git" (the checkpoint's own) | "scratch"
+    vision: dict[str, Any] = field(default_factory=dict)  # VisionConfig fields when vision_source == "scratch"
+    select_cells: int = 20                     # object-centric tokens: the N most object-like pooled cells (0: merge)
+    pool: int = 2                              # select_cells > 0: average tower cells over pool x pool blocks first
+    merge: tuple[int, int] = (4, 8)            # select_cells 0: tower cells (rows, cols) concatenated into one token
+    cell_dim: int = 128                        # per-cell projector width (the image token width when selecting)
+    git_source: str = "config"                 # "config" (small GIT from `git`) | hub id / local path
+    git: dict[str, Any] = field(default_factory=lambda: {
+        "hidden_size": 192, "num_hidden_layers": 3, "num_attention_heads": 4, "intermediate_size": 576,
+        "hidden_dropout_prob": 0.1, "attention_probs_dropout_prob": 0.1, "max_position_embeddings": 128})
+    tokenizer: str = "words"                   # words (trained on the training captions) | a tokenizer path / hub id
+    max_new_tokens: int = 80                   # generation limit (tokens)
+    pad_frames: bool = False                   # pad videos with fewer key frames to `frames` (False: feed those)
+    frame_deltas: bool = True                  # join each frame's tower features with their change since the last
+    keyframes: dict[str, Any] = field(default_factory=dict)  # keyframe_indices options
+    tags: dict[str, list[str]] = field(default_factory=dict)  # tower head -> class names as words (object tags)
+    tie_embeddings: bool = True                # GIT's output layer shares the word embeddings (tags are copyable)
+
+    def __post_init__(self) -> None:
+        self.image_size = tuple(int(v) for v in self.image_size)  # type: ignore[assignment]
+        self.merge = tuple(int(v) for v in self.merge)  # type: ignore[assignment]
+        if self.frames < 1:
+            raise ValueError(f"captioner.frames must be >= 1, got {self.frames}")
+        if len(self.merge) != 2 or min(self.merge) < 1:
+            raise ValueError(f"captioner.merge must be two positive integers, got {self.merge}")
+        if self.vision_source == "git" and self.git_source == "config":
+            raise ValueError("captioner: vision_source 'git' needs a published GIT checkpoint in git_source")
+        if self.cell_dim < 1 or self.max_new_tokens < 1 or self.select_cells < 0:
+            raise ValueError("captioner: cell_dim and max_new_tokens must be >= 1")
+        bad = sorted(set(self.keyframes) - {"rest_threshold", "min_rest", "motion_threshold", "min_gap", "stride"})
+        if bad:
+            raise ValueError(f"captioner.keyframes: unknown options {bad}")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["image_size"], d["merge"] = list(d["image_size"]), list(d["merge"])
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> CaptionerConfig:
+        valid = set(cls.__dataclass_fields__)
+        bad = sorted(set(d) - valid)
+        if bad:
+            raise ValueError(f"captioner config: unknown keys {bad}; valid: {sorted(valid)}")
+        return cls(**d)
+
+
+# ------------------------------------------------------------------------------ the model
+@torch.no_grad()
+def objectness(tower: nn.Module, cells: torch.Tensor, deltas: bool = False) -> torch.Tensor:
+    """(B, N) score of each cell showing an object: 1 - P(background) of the tower's first dense head
+    ("kind" when present), with ``deltas`` the larger of now and the previous frame (features minus
+    their change); a tower without dense heads scores the size of the change (or zero)."""
+    dense = getattr(tower, "dense", None)
+    dim = tower.dim
+    if dense is not None and len(dense):
+        head = dense["kind"] if "kind" in dense else next(iter(dense.values()))
+        score = 1 - head(cells[..., :dim]).softmax(-1)[..., 0]
+        if deltas:
+            score = torch.maximum(score, 1 - head(cells[..., :dim] - cells[..., dim:]).softmax(-1)[..., 0])
+        return score
+    if deltas:
+        return cells[..., dim:].norm(dim=-1)
+    return torch.zeros(cells.shape[:2], device=cells.device)
+
+
+def select_cells(tower: nn.Module, x: torch.Tensor, select: int, pool: int = 1, deltas: bool = False):
+    """The ``select`` most object-like cells of feature maps ``x`` (B, C, gh, gw) after averaging over
+    ``pool`` x ``pool`` blocks (a block scores its best cell): (cells (B, M, C), their indices (B, M)
+    in raster order, the pooled grid (ph, pw)). ``select`` 0 keeps every pooled cell."""
+    b, _, gh, gw = x.shape
+    score = objectness(tower, x.flatten(2).transpose(1, 2), deltas).reshape(b, 1, gh, gw)
+    if pool > 1:
+        score, x = F.max_pool2d(score, pool), F.avg_pool2d(x, pool)
+    ph, pw = x.shape[-2:]
+    cells = x.flatten(2).transpose(1, 2)                                    # (B, ph * pw, C)
+    if not select or select >= ph * pw:
+        idx = torch.arange(ph * pw, device=x.device).expand(b, -1)
+        return cells, idx, (ph, pw)
+    idx = score.flatten(1).topk(select, dim=1).indices.sort(dim=1).values   # (B, M)
+    return cells.gather(1, idx[..., None].expand(-1, -1, cells.shape[-1])), idx, (ph, pw)
+
+
+class TowerFrameEncoder(nn.Module):
+    """Stands in for GIT's image encoder: frozen tower cells -> image tokens, in one of two ways.
+
+    - ``select`` > 0 (object-centric): cells are averaged over ``pool`` x ``pool`` blocks, and the
+      ``select`` blocks most likely to show an object now or in the previous frame (the tower's
+      own pretrained foreground head, maximum over the block; with ``deltas`` the previous
+      frame's features are the current ones minus their change) become the tokens, in raster
+      order, each mapped by one shared projector (what it learns about a red block holds anywhere
+      on the table) plus a learned row / column embedding of its block;
+    - ``select`` = 0: every cell reduced to ``cell_dim`` and ``merge`` = (rows, cols) neighbours
+      concatenated into one token (position-specific weights).
+
+    ``forward`` takes one frame per sample, as images (B, 3, H, W) in [0, 1] or as feature maps
+    (B, dim or 2 dim, gh, gw) (features, then their change since the previous frame when
+    ``deltas``), and returns ``last_hidden_state`` (B, tokens, out_dim).
+    """
+
+    def __init__(self, tower: nn.Module, cell_dim: int, merge: tuple[int, int], deltas: bool = False,
+                 select: int = 0, pool: int = 1, tag_heads: Sequence[str] = ()):
+        super().__init__()
+        self.tower = tower
+        self.deltas = deltas
+        self.select, self.pool = int(select), int(pool)
+        dense = getattr(tower, "dense", {})
+        missing = [h for h in tag_heads if h not in dense]
+        if missing:
+            raise ValueError(f"captioner.tags: the tower has no dense head {missing} (heads: {list(dense)})")
+        if tag_heads and not self.select:
+            raise ValueError("captioner.tags need object-centric tokens (select_cells > 0)")
+        self.tag_heads = tuple(tag_heads)
+        self.tag_sizes = tuple(dense[h].out_features for h in self.tag_heads)
+        self.renaming: dict[str, torch.Tensor] | None = None  # head -> inverse class permutation (see Renamer)
+        gh, gw = tower.grid
+        mh, mw = merge
+        if not self.select and (gh % mh or gw % mw):
+            raise ValueError(f"captioner.merge {merge} must divide the tower's grid {gh}x{gw}")
+        if self.select and (gh % self.pool or gw % self.pool):
+            raise ValueError(f"captioner.pool {self.pool} must divide the tower's grid {gh}x{gw}")
+        ph, pw = gh // self.pool, gw // self.pool
+        if self.select > ph * pw:
+            raise ValueError(f"captioner.select_cells {self.select} exceeds the {ph * pw} pooled cells")
+        self.merge, self.grid = (mh, mw), (gh, gw)
+        self.reduce = nn.Linear(tower.dim * (2 if deltas else 1), cell_dim)
+        if self.select:
+            self.row = nn.Parameter(torch.randn(ph, cell_dim) * 0.02)
+            self.col = nn.Parameter(torch.randn(pw, cell_dim) * 0.02)
+        for p in self.tower.parameters():
+            p.requires_grad_(False)
+
+    @property
+    def tokens(self) -> int:
+        if self.select:
+            return self.select
+        return (self.grid[0] // self.merge[0]) * (self.grid[1] // self.merge[1])
+
+    @property
+    def out_dim(self) -> int:
+        """Token width: the projector's, then (with tags) the class probabilities of every tag head."""
+        return self.reduce.out_features * (1 if self.select else self.merge[0] * self.merge[1]) + sum(self.tag_sizes)
+
+    @torch.no_grad()
+    def features(self, images: torch.Tensor) -> torch.Tensor:
+        """Tower feature maps (B, dim, gh, gw) of images (B, 3, H, W) in [0, 1]."""
+        self.tower.eval()
+        cells = self.tower(images)
+        return cells.transpose(1, 2).reshape(cells.shape[0], -1, *self.grid)
+
+    def objectness(self, cells: torch.Tensor) -> torch.Tensor:
+        """(B, N) score of each cell showing an object (see :func:`objectness`)."""
+        return objectness(self.tower, cells, self.deltas)
+
+    def forward(self, pixel_values: torch.Tensor, interpolate_pos_encoding: bool = False, **_: Any):
+        from transformers.modeling_outputs import BaseModelOutput
+
+        x = pixel_values
+        if x.shape[1] == 3:  # images, not feature maps: a lone frame shows no motion
+            x = self.features(x)
+            if self.deltas:
+                x = torch.cat([x, torch.zeros_like(x)], 1)
+        b = x.shape[0]
+        (gh, gw), (mh, mw) = self.grid, self.merge
+        cells = x.flatten(2).transpose(1, 2)                                 # (B, gh * gw, C)
+        if self.select:
+            chosen, idx, (_, pw) = select_cells(self.tower, x, self.select, self.pool, self.deltas)
+            tokens = self.reduce(chosen) + self.row[idx // pw] + self.col[idx % pw]
+            if self.tag_heads:  # the tower's class probabilities of each chosen block (frozen heads)
+                with torch.no_grad():
+                    f = chosen[..., :self.tower.dim]
+                    probs = [self.tower.dense[h](f).softmax(-1) for h in self.tag_heads]
+                    for h, inverse in (self.renaming or {}).items():  # counterfactual names (training)
+                        k = self.tag_heads.index(h)
+                        probs[k] = probs[k].index_select(-1, inverse.to(probs[k].device))
+                tokens = torch.cat([tokens, *probs], -1)
+            return BaseModelOutput(last_hidden_state=tokens)
+        r = self.reduce(cells)                                               # (B, gh * gw, c)
+        r = r.reshape(b, gh // mh, mh, gw // mw, mw, -1).permute(0, 1, 3, 2, 4, 5)
+        return BaseModelOutput(last_hidden_state=r.reshape(b, self.tokens, -1))
+
+
+class Renamer:
+    """Counterfactual names for training with object tags: permute the classes of a tag head (say
+    texture; only ``classes`` when given) and rewrite the captions (or assertions) alike ("red
+    swirl" -> "blue paisley" everywhere), while the tags' probabilities move with the permutation
+    (:attr:`TowerFrameEncoder.renaming`, :attr:`pipelines.models.reward.TowerPooler.renaming`). The
+    pixels still show the old texture, so the only way to name an object right is to copy its tag:
+    what a model trained on a hundred demonstrations otherwise memorises scene by scene.
+
+    >>> r = Renamer(["", "red", "red swirl", "blue"])
+    >>> text, inverse = r.apply("put the red swirl block into the red bowl", np.array([0, 3, 1, 2]))
+    >>> text, inverse.tolist()
+    ('put the red block into the blue bowl', [0, 2, 3, 1])
+    """
+
+    def __init__(self, names: Sequence[str], classes: Sequence[int] | None = None):
+        self.names = [str(n).split() for n in names]
+        self.phrases = sorted(((tuple(w), c) for c, w in enumerate(self.names) if w), key=lambda x: -len(x[0]))
+        allowed = set(range(len(self.names))) if classes is None else {int(c) for c in classes}
+        self.named = np.array([c for c, w in enumerate(self.names) if w and c in allowed], dtype=np.int64)
+
+    def permutation(self, rng: np.random.Generator) -> np.ndarray:
+        """A random permutation of the named classes (class -> new class); unnamed ones stay."""
+        perm = np.arange(len(self.names))
+        perm[self.named] = rng.permutation(self.named)
+        return perm
+
+    def apply(self, text: str, perm: np.ndarray) -> tuple[str, torch.Tensor]:
+        """(``text`` with every class phrase c replaced by phrase perm[c], longest phrases first; the
+        inverse permutation, which maps the new class probabilities back: new = old[..., inverse])."""
+        words, out, i = text.split(), [], 0
+        while i < len(words):
+            for phrase, c in self.phrases:
+                if tuple(words[i:i + len(phrase)]) == phrase:
+                    out += self.names[int(perm[c])]
+                    i += len(phrase)
+                    break
+            else:
+                out.append(words[i])
+                i += 1
+        inverse = np.empty_like(perm)
+        inverse[perm] = np.arange(len(perm))
+        return " ".join(out), torch.from_numpy(inverse).long()
+
+
+class TagTable(nn.Module):
+    """Word embeddings of class names: ``embed([probs per head])`` = sum over tag heads of the
+    probability-weighted mean embedding of each class's words ("red swirl", "letter A"; none for
+    background). The embeddings are read from ``embeddings`` (a reference to a model's word
+    embedding, not a submodule: its weights stay the model's) at every call."""
+
+    def __init__(self, tag_ids: Sequence[Sequence[Sequence[int]]], embeddings: nn.Embedding, pad_id: int):
+        super().__init__()
+        self._embeddings = [embeddings]
+        self.sizes = [len(t) for t in tag_ids]
+        for h, rows in enumerate(tag_ids):
+            n = max([len(r) for r in rows] + [1])
+            ids = torch.full((len(rows), n), pad_id, dtype=torch.long)
+            mask = torch.zeros((len(rows), n))
+            for c, r in enumerate(rows):
+                ids[c, :len(r)] = torch.tensor(r, dtype=torch.long)
+                mask[c, :len(r)] = 1.0
+            self.register_buffer(f"ids_{h}", ids, persistent=False)
+            self.register_buffer(f"mask_{h}", mask, persistent=False)
+
+    @classmethod
+    def from_names(cls, tags: dict[str, list[str]], tokenizer, embeddings: nn.Embedding,
+                   sizes: Sequence[int] | None = None) -> TagTable:
+        """From class names per head (tokenised with ``tokenizer``); ``sizes`` checks the class counts."""
+        rows = [[tokenizer(t, add_special_tokens=False)["input_ids"] if t else [] for t in names]
+                for names in tags.values()]
+        for h, r, n in zip(tags, rows, sizes or [len(r) for r in rows], strict=True):
+            if len(r) != n:
+                raise ValueError(f"tags.{h}: {len(r)} class names for the tower's {n} classes")
+        return cls(rows, embeddings, tokenizer.pad_token_id)
+
+    def table(self, h: int) -> torch.Tensor:
+        """(classes, width): mean word embedding of each class name of tag head ``h`` (zero for none)."""
+        ids, mask = getattr(self, f"ids_{h}"), getattr(self, f"mask_{h}")
+        e = self._embeddings[0](ids) * mask[..., None]
+        return e.sum(1) / mask.sum(1, keepdim=True).clamp_min(1.0)
+
+    def embed(self, probs: Sequence[torch.Tensor]) -> torch.Tensor:
+        return sum(p @ self.table(h) for h, p in enumerate(probs))
+
+
+class TagProjection(nn.Module):
+    """GIT's visual projection for tokens that carry object tags (as OSCAR feeds detector tags).
+
+    A token is [visual features (``split``) ; class probabilities of each tag head]. The visual part
+    goes through a projection like GIT's own (Linear + LayerNorm); the tags become the word
+    embeddings of the class names (:class:`TagTable` over GIT's word embeddings, tied to its output
+    layer), so what the decoder learns to say about a word it can copy from any object showing it,
+    including classes rarely seen in the captions.
+    """
+
+    def __init__(self, split: int, hidden: int, tags: TagTable, eps: float = 1e-5):
+        super().__init__()
+        self.split = int(split)
+        self.projection = nn.Sequential(nn.Linear(self.split, hidden), nn.LayerNorm(hidden, eps=eps))  # as GIT's
+        self.tags = tags
+        self.scale = nn.Parameter(torch.ones(()))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        out = self.projection(x[..., :self.split])
+        parts = torch.split(x[..., self.split:], self.tags.sizes, -1)
+        return out + self.scale * self.tags.embed(parts)
+
+
+def _build_tower(config: CaptionerConfig, root: Path | None) -> nn.Module:
+    from pipelines.models.vision import VisionConfig, VisionEncoder
+
+    if config.vision_source == "scratch":
+        return VisionEncoder(VisionConfig.from_dict({**config.vision, "image_size": config.image_size}))
+    p = Path(config.vision_source)
+    if root is not None and not p.is_absolute():
+        p = root / p
+    return VisionEncoder.from_pretrained(p)
+
+
+class Captioner(nn.Module):
+    """GIT over video frames (see the module docstring); ``self.git`` is the (peft-wrapped) GIT."""
+
+    def __init__(self, config: CaptionerConfig, tokenizer, git: nn.Module | None = None,
+                 tower: nn.Module | None = None, root: Path | None = None):
+        super().__init__()
+        from transformers import GitConfig, GitForCausalLM
+
+        self.config = c = config
+        self.tokenizer = tokenizer
+        if c.git_source == "config":
+            encoder = TowerFrameEncoder(tower if tower is not None else _build_tower(c, root), c.cell_dim, c.merge,
+                                        c.frame_deltas, c.select_cells, c.pool, tag_heads=list(c.tags))
+            if git is None:
+                vocab = len(tokenizer)
+                gc = GitConfig(vocab_size=vocab, pad_token_id=tokenizer.pad_token_id,
+                               bos_token_id=tokenizer.bos_token_id, eos_token_id=tokenizer.eos_token_id,
+                               num_image_with_embedding=c.frames, tie_word_embeddings=c.tie_embeddings,
+                               # GIT builds a CLIP ViT from this; it is replaced at once (its width must match)
+                               vision_config={"hidden_size": encoder.out_dim, "num_hidden_layers": 1,
+                                              "num_attention_heads": 1, "intermediate_size": 4,
+                                              "image_size": 8, "patch_size": 8},
+                               **c.git)
+                git = GitForCausalLM(gc)
+            git.git.image_encoder = encoder
+            if c.tags:
+                table = TagTable.from_names(c.tags, tokenizer, git.git.embeddings.word_embeddings, encoder.tag_sizes)
+                git.git.visual_projection = TagProjection(c.cell_dim, git.config.hidden_size, table)
+            self.image_tokens = encoder.tokens * c.frames
+        else:
+            if git is None:
+                gc = GitConfig.from_pretrained(c.git_source)
+                gc.num_image_with_embedding = c.frames  # new temporal embeddings start at zero when absent
+                git, info = GitForCausalLM.from_pretrained(c.git_source, config=gc, output_loading_info=True)
+                if any("img_temporal_embedding" in k for k in info.get("missing_keys", [])):
+                    with torch.no_grad():  # new temporal embeddings start at zero, as in GIT's own init
+                        for prm in git.git.img_temporal_embedding:
+                            prm.zero_()
+            v = git.config.vision_config
+            self.image_tokens = ((int(v.image_size) // int(v.patch_size)) ** 2 + 1) * c.frames
+        self.tokens_per_frame = self.image_tokens // c.frames
+        self.git = git
+        self._set_frames(c.frames)
+        if c.vision_source == "git":
+            self.register_buffer("mean", torch.tensor(CLIP_MEAN).view(1, 1, 3, 1, 1), persistent=False)
+            self.register_buffer("std", torch.tensor(CLIP_STD).view(1, 1, 3, 1, 1), persistent=False)
+
+    # -- pieces
+    def _set_frames(self, k: int) -> None:
+        """GIT counts image tokens from its CLIP config (loss offset, cache mask): set ours for ``k`` frames."""
+        if not 1 <= k <= self.config.frames:
+            raise ValueError(f"captioner: {k} frames given, the model takes 1..{self.config.frames}")
+        for layer in self.base.git.encoder.layer:
+            layer.attention.self.image_patch_tokens = self.tokens_per_frame * k
+
+    @property
+    def base(self):
+        """The GitForCausalLM (under the peft wrapper when LoRA is applied)."""
+        return self.git.get_base_model() if hasattr(self.git, "get_base_model") else self.git
+
+    @property
+    def frame_encoder(self) -> nn.Module:
+        return self.base.git.image_encoder
+
+    @property
+    def caches_features(self) -> bool:
+        """Whether the (frozen) image encoder's features can be computed once and fed instead of pixels."""
+        return isinstance(self.frame_encoder, TowerFrameEncoder)
+
+    def frame_features(self, images: torch.Tensor) -> torch.Tensor:
+        """Per-frame tower feature maps (B, K, dim, gh, gw) of images (B, K, 3, H, W) in [0, 1] (frozen: cacheable)."""
+        b, k = images.shape[:2]
+        f = self.frame_encoder.features(images.reshape(b * k, *images.shape[2:]))
+        return f.reshape(b, k, *f.shape[1:])
+
+    def video_inputs(self, features: torch.Tensor) -> torch.Tensor:
+        """GIT's input from per-frame feature maps (B, K, dim, gh, gw): with ``frame_deltas`` each frame's
+        features are joined by their change since the previous frame (zero for the first)."""
+        if not self.config.frame_deltas:
+            return features
+        prev = torch.cat([features[:, :1], features[:, :-1]], 1)
+        return torch.cat([features, features - prev], 2)
+
+    def pixel_values(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, K, 3, H, W) in [0, 1] -> GIT's input (tower feature maps, or resized normalised pixels)."""
+        if self.caches_features:
+            return self.video_inputs(self.frame_features(images))
+        size = int(self.base.config.vision_config.image_size)
+        b, k = images.shape[:2]
+        x = torch.nn.functional.interpolate(images.reshape(b * k, *images.shape[2:]), size=(size, size),
+                                            mode="bicubic", align_corners=False).reshape(b, k, 3, size, size)
+        return (x - self.mean) / self.std
+
+    def encode_texts(self, captions: Sequence[str]) -> dict[str, torch.Tensor]:
+        """``[BOS] caption [EOS]`` ids and mask (padded)."""
+        tok = self.tokenizer
+        rows = [[_bos(tok)] + tok(t, add_special_tokens=False)["input_ids"]
+                + [_eos(tok)] for t in captions]
+        n = max(len(r) for r in rows)
+        ids = torch.full((len(rows), n), tok.pad_token_id, dtype=torch.long)
+        mask = torch.zeros((len(rows), n), dtype=torch.long)
+        for i, r in enumerate(rows):
+            ids[i, :len(r)] = torch.tensor(r)
+            mask[i, :len(r)] = 1
+        return {"input_ids": ids, "attention_mask": mask}
+
+    # -- training
+    def loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+        """Next-token cross-entropy on the caption (GIT's own loss; padding ignored)."""
+        labels = batch["input_ids"].masked_fill(batch["attention_mask"] == 0, -100)
+        self._set_frames(batch["pixel_values"].shape[1])
+        enc = self.frame_encoder
+        if batch.get("renaming"):  # the captions were rewritten: move the tags' probabilities alike
+            enc.renaming = batch["renaming"]
+        try:
+            out = self.git(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"],
+                           pixel_values=batch["pixel_values"], labels=labels)
+        finally:
+            if hasattr(enc, "renaming"):
+                enc.renaming = None
+        return out.loss, {}
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+        return self.loss(batch)
+
+    # -- inference
+    @torch.no_grad()
+    def generate(self, pixel_values: torch.Tensor, max_new_tokens: int | None = None) -> list[str]:
+        """Greedy captions (raw text) of a batch of GIT inputs (see :meth:`pixel_values`)."""
+        tok = self.tokenizer
+        b = pixel_values.shape[0]
+        start = torch.full((b, 1), _bos(tok), dtype=torch.long,
+                           device=pixel_values.device)
+        was_training = self.training
+        self.eval()
+        self._set_frames(pixel_values.shape[1])
+        out = self.base.generate(pixel_values=pixel_values, input_ids=start, attention_mask=torch.ones_like(start),
+                                 max_new_tokens=max_new_tokens or self.config.max_new_tokens, do_sample=False,
+                                 num_beams=1, eos_token_id=_eos(tok),
+                                 pad_token_id=tok.pad_token_id)
+        self.train(was_training)
+        return tok.batch_decode(out[:, 1:], skip_special_tokens=True)
+
+    @torch.no_grad()
+    def caption(self, images: torch.Tensor) -> list[list[str]]:
+        """Sub-instructions of each video: images (B, K, 3, H, W) in [0, 1]."""
+        return [parse_caption(t) for t in self.generate(self.pixel_values(images))]
+
+    # -- persistence
+    def base_state_dict(self) -> dict[str, torch.Tensor]:
+        """Every non-LoRA weight under its original name (peft prefixes removed), shared tensors once."""
+        return base_state_dict(self, "git")
+
+    def save_pretrained(self, path: str | Path) -> Path:
+        """config.json + tokenizer/ + model.safetensors (+ adapter/ when LoRA is applied)."""
+        from safetensors.torch import save_file
+
+        p = Path(path)
+        p.mkdir(parents=True, exist_ok=True)
+        meta: dict[str, Any] = {"captioner": self.config.to_dict(), "lora": hasattr(self.git, "peft_config"),
+                                "image_tokens": self.image_tokens}
+        if self.caches_features:
+            meta["git_config"] = self.base.config.to_dict()
+            meta["vision_config"] = self.frame_encoder.tower.config.to_dict()
+        (p / CONFIG_FILE).write_text(json.dumps(meta, indent=1, default=str) + "\n")
+        self.tokenizer.save_pretrained(str(p / TOKENIZER_DIR))
+        save_file(self.base_state_dict(), str(p / WEIGHTS_FILE), metadata={"format": "pt"})
+        if hasattr(self.git, "peft_config"):
+            self.git.save_pretrained(str(p / ADAPTER_DIR))
+        return p
+
+    @classmethod
+    def from_pretrained(cls, path: str | Path) -> Captioner:
+        """Rebuild a saved captioner (base weights, then the adapter when there is one)."""
+        from safetensors.torch import load_file
+        from transformers import AutoTokenizer, GitConfig, GitForCausalLM
+
+        from pipelines.models.vision import VisionConfig, VisionEncoder
+
+        p = Path(path)
+        if not (p / CONFIG_FILE).exists():
+            raise FileNotFoundError(f"{p / CONFIG_FILE} does not exist: train the captioner first "
+                                    f"(python -m pipelines.train_captioner)")
+        meta = json.loads((p / CONFIG_FILE).read_text())
+        config = CaptionerConfig.from_dict(meta["captioner"])
+        tok = AutoTokenizer.from_pretrained(str(p / TOKENIZER_DIR))
+        git = tower = None
+        if "git_config" in meta:
+            git = GitForCausalLM(GitConfig.from_dict(meta["git_config"]))
+            tower = VisionEncoder(VisionConfig.from_dict(meta["vision_config"]))
+        model = cls(config, tok, git=git, tower=tower)
+        missing, unexpected = model.load_state_dict(load_file(str(p / WEIGHTS_FILE)), strict=False)
+        tied = {"git.output.weight", "git.git.embeddings.word_embeddings.weight"}
+        missing = [k for k in missing if not (k in tied and model.base.config.tie_word_embeddings)]
+        if missing or unexpected:
+            raise ValueError(f"{p / WEIGHTS_FILE} does not fit {p / CONFIG_FILE}: missing {missing[:5]}, "
+                             f"unexpected {unexpected[:5]}")
+        if (p / ADAPTER_DIR).exists():
+            from peft import PeftModel
+
+            model.git = PeftModel.from_pretrained(model.git, str(p / ADAPTER_DIR))
+        model.eval()
+        return model
+
+
+# ------------------------------------------------------------------------------ LoRA
+def base_state_dict(model: nn.Module, wrapped: str) -> dict[str, torch.Tensor]:
+    """``model``'s weights without LoRA, under the names they have without the peft wrapper around
+    ``model.<wrapped>`` (so they load into an un-wrapped model); tensors shared by several names once."""
+    out: dict[str, torch.Tensor] = {}
+    seen: set[int] = set()
+    for k, v in model.state_dict().items():
+        if "lora_" in k:
+            continue
+        name = k.replace(f"{wrapped}.base_model.model.", f"{wrapped}.").replace(".base_layer.", ".")
+        if v.numel() and v.data_ptr() in seen:
+            continue
+        seen.add(v.data_ptr())
+        out[name] = v.detach().contiguous()
+    return out
+
+
+def lora_wrap(module: nn.Module, r: int, alpha: int, dropout: float, target_modules: Sequence[str]):
+    """``module`` wrapped by peft LoRA on ``target_modules`` (every parameter frozen first)."""
+    from peft import LoraConfig, get_peft_model
+
+    for prm in module.parameters():
+        prm.requires_grad_(False)
+    cfg = LoraConfig(r=r, lora_alpha=alpha, lora_dropout=dropout, target_modules=list(target_modules), bias="none")
+    return get_peft_model(module, cfg)
+
+
+def unfreeze(model: nn.Module, train_modules: Sequence[str], field_name: str, skip: Sequence[str] = ()) -> None:
+    """Train the parameters whose names contain one of ``train_modules`` (LoRA's and ``skip``'s excepted)."""
+    found = set()
+    for name, prm in model.named_parameters():
+        if "lora_" in name or any(x in name for x in skip):
+            continue
+        for t in train_modules:
+            if t in name:
+                prm.requires_grad_(True)
+                found.add(t)
+    missing = [t for t in train_modules if t not in found]
+    if missing:
+        raise ValueError(f"{field_name}: no parameter matches {missing}")
+
+
+#: modules trained next to the LoRA weights: the image side between the frozen tower and the decoder
+LORA_TRAIN_MODULES = ("image_encoder.reduce", "visual_projection", "img_temporal_embedding")
+
+
+def apply_lora(model: Captioner, r: int = 8, alpha: int = 16, dropout: float = 0.05,
+               target_modules: Sequence[str] = ("query", "value"),
+               train_modules: Sequence[str] = LORA_TRAIN_MODULES) -> Captioner:
+    """Wrap ``model.git`` with peft LoRA on the text decoder's ``target_modules``; freeze everything
+    but the LoRA weights and the parameters whose names contain one of ``train_modules``.
+
+    Only GIT's text layers (``git.encoder.layer.*.attention.self``) have ``query`` / ``value``
+    modules (the tower's attention is fused, GIT's CLIP encoder calls them ``q_proj`` / ``v_proj``).
+    """
+    if hasattr(model.git, "peft_config"):
+        raise ValueError("apply_lora: the captioner already has a LoRA adapter")
+    for prm in model.parameters():
+        prm.requires_grad_(False)
+    model.git = lora_wrap(model.git, r, alpha, dropout, target_modules)
+    unfreeze(model, train_modules, "captioner.lora.train_modules", skip=(".tower.",))
+    return model
+
+
+def trainable_names(model: nn.Module) -> list[str]:
+    """Names of the parameters that would be trained."""
+    return [n for n, p in model.named_parameters() if p.requires_grad]
+
+
+# ------------------------------------------------------------------------------ the MultiReAct tool
+def video_tensor(frames: np.ndarray | Sequence[np.ndarray]) -> torch.Tensor:
+    """(K, H, W, 3) uint8 -> (K, 3, H, W) float in [0, 1]."""
+    arr = np.stack(frames) if not isinstance(frames, np.ndarray) else frames
+    return torch.from_numpy(np.ascontiguousarray(arr)).permute(0, 3, 1, 2).float().div_(255.0)
+
+
+class VideoCaptioner:
+    """``VideoCaptioner(model)(video) -> [sub-instruction, ...]`` for a (T, H, W, 3) uint8 video."""
+
+    def __init__(self, model: Captioner):
+        self.model = model.eval()
+
+    def frames_of(self, video: np.ndarray) -> list[int]:
+        """Which frames of ``video`` the model reads (key frames, see :func:`select_frames`)."""
+        c = self.model.config
+        return select_frames(keyframe_indices(np.asarray(video), **c.keyframes), c.frames, pad=c.pad_frames)
+
+    def __call__(self, video: np.ndarray | Sequence[np.ndarray]) -> list[str]:
+        v = np.asarray(video)
+        if v.ndim != 4 or v.shape[-1] != 3:
+            raise ValueError(f"video_captioning: expected frames (T, H, W, 3), got shape {v.shape}")
+        if v.dtype != np.uint8:
+            v = np.clip(v * (255.0 if v.max() <= 1.0 else 1.0), 0, 255).astype(np.uint8)
+        images = video_tensor(v[self.frames_of(v)])[None]
+        return self.model.caption(images)[0]
+
+
+_TOOLS: dict[str, VideoCaptioner] = {}
+
+
+def video_captioning(video: np.ndarray | Sequence[np.ndarray], model: str | Path | Captioner = "models/captioner"
+                     ) -> list[str]:
+    """MultiReAct's ``video_captioning`` tool: the sub-instructions a demonstration video shows.
+
+    ``model``: a trained :class:`Captioner` or its folder (loaded once, then cached).
+    """
+    if isinstance(model, Captioner):
+        return VideoCaptioner(model)(video)
+    key = str(Path(model).resolve())
+    if key not in _TOOLS:
+        _TOOLS[key] = VideoCaptioner(Captioner.from_pretrained(model))
+    return _TOOLS[key](video)

@@ -1,0 +1,462 @@
+"""Demonstration videos as inputs of the MultiReAct models: decoded frames, key frames, splits, examples.
+
+Reads a demo dataset written by the ``demos`` stage (LeRobot v3 + ``meta/subgoals.jsonl``) without
+the simulator: the episodes' metadata comes from :class:`lerobot.datasets.lerobot_dataset.LeRobotDatasetMetadata`,
+the frames from the dataset's MP4 files decoded once, in order, with PyAV (about 1,300 frames/s
+here; ``LeRobotDataset[i]`` decodes one frame at a time, ~25 ms each). Only the frames the models
+use are kept: the key frames (:func:`pipelines.models.captioner.keyframe_indices`, what the
+captioner sees, found from the pixels alone exactly as at inference) and the sub-goal boundary
+frames (the frame 0 and the settled frame ``end - 1`` of every sub-goal, from the labels: what
+the reward model is trained and evaluated on).
+
+Examples built here:
+
+- :func:`caption_examples`: (key frames, sub-instructions) of whole episodes and, optionally, of
+  every contiguous run of sub-goals inside one (a clip from the boundary before sub-goal i to the
+  boundary after sub-goal j, captioned with sub-instructions i..j renumbered) - the same video
+  statistics, several times the examples;
+- :func:`reward_examples`: (boundary frame, positive, negative, holds) for every sub-goal and
+  every boundary at which its assertion's truth is known from the labels (see the function).
+
+Example:
+    >>> ep = DemoEpisode(index=0, task="t", level="L1", seed=1, length=30,
+    ...                  sub_instructions=[{"text": "a", "positive": "p", "negative": "n", "start": 0, "end": 30,
+    ...                                     "objects": ["x"]}], keyframes=[0, 29], frames={})
+    >>> ep.boundaries, [(e.frame, e.holds) for e in reward_examples([ep])]
+    ([0, 29], [(29, True), (0, False)])
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections import Counter, defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger("pipelines.models.demo_clips")
+
+SIDECAR = "meta/subgoals.jsonl"   # written by pipelines.datasets.demos (same relative path)
+CAMERA_KEY = "observation.images.{camera}"
+
+
+@dataclass
+class DemoEpisode:
+    """One demonstration: labels, key frames and the decoded frames the models need."""
+
+    index: int
+    task: str
+    level: str
+    seed: int
+    length: int
+    sub_instructions: list[dict[str, Any]]   # the sidecar's ordered sub-goals (text, positive, negative, start, end)
+    keyframes: list[int]                     # frame indices found from the pixels (captioner input)
+    frames: dict[int, np.ndarray] = field(default_factory=dict)  # frame index -> (H, W, 3) uint8
+    objects: list[dict[str, Any]] = field(default_factory=list)  # the sidecar's objects (description, shape, texture)
+
+    @property
+    def texts(self) -> list[str]:
+        return [s["text"] for s in self.sub_instructions]
+
+    @property
+    def boundaries(self) -> list[int]:
+        """Frame 0 and the settled last frame of every sub-goal (n + 1 frames for n sub-goals)."""
+        return [0] + [int(s["end"]) - 1 for s in self.sub_instructions]
+
+
+def read_sidecar(root: str | Path) -> list[dict[str, Any]]:
+    """The per-episode lines of ``meta/subgoals.jsonl`` (errors name the file and the line)."""
+    path = Path(root) / SIDECAR
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist: not a demo dataset written by the demos stage")
+    out = []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}:{n}: corrupted sidecar line ({exc})") from None
+    return out
+
+
+def _decode_file(path: Path) -> dict[int, np.ndarray]:
+    """Every frame of one MP4 file, keyed by its index (presentation time x fps, rounded)."""
+    import av
+
+    out: dict[int, np.ndarray] = {}
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        fps = float(stream.average_rate or stream.guessed_rate)
+        for frame in container.decode(stream):
+            t = float(frame.pts * stream.time_base) if frame.pts is not None else float(frame.time)
+            out[int(round(t * fps))] = frame.to_ndarray(format="rgb24")
+    return out
+
+
+def iter_episode_videos(root: str | Path, camera: str = "top", repo_id: str = "local/vima_demos"):
+    """Yield ``(episode_index, frames (T, H, W, 3) uint8)`` for every episode, in order."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    root = Path(root)
+    meta = LeRobotDatasetMetadata(repo_id, root=root)
+    key = CAMERA_KEY.format(camera=camera)
+    if key not in meta.video_keys:
+        raise ValueError(f"{root}: no video {key!r}; videos: {meta.video_keys}")
+    eps = meta.episodes
+    fps = float(meta.fps)
+    cache: tuple[Path, dict[int, np.ndarray]] | None = None
+    for k in range(meta.total_episodes):
+        path = root / meta.get_video_file_path(k, key)
+        if cache is None or cache[0] != path:
+            cache = (path, _decode_file(path))
+        first = int(round(float(eps[f"videos/{key}/from_timestamp"][k]) * fps))
+        n = int(eps["length"][k])
+        try:
+            frames = np.stack([cache[1][first + i] for i in range(n)])
+        except KeyError as exc:
+            raise ValueError(f"{path}: episode {k} needs frame {exc} (frames {first}..{first + n - 1}), "
+                             f"which the video does not have") from None
+        yield k, frames
+
+
+def load_demo_episodes(root: str | Path, camera: str = "top", keyframe_options: dict[str, Any] | None = None,
+                       repo_id: str = "local/vima_demos", keep: str = "keyframes+boundaries") -> list[DemoEpisode]:
+    """Every episode of the demo dataset at ``root`` (a ``lerobot/`` folder) with its key frames.
+
+    ``keep``: which decoded frames to hold in memory: ``keyframes+boundaries`` (default),
+    ``keyframes``, ``boundaries`` or ``all``.
+    """
+    from pipelines.models.captioner import keyframe_indices
+
+    lines = read_sidecar(root)
+    out: list[DemoEpisode] = []
+    for k, frames in iter_episode_videos(root, camera, repo_id):
+        if k >= len(lines):
+            raise ValueError(f"{Path(root) / SIDECAR} has {len(lines)} episodes, the dataset more")
+        m = lines[k]
+        kf = keyframe_indices(frames, **(keyframe_options or {}))
+        ep = DemoEpisode(int(m["episode_index"]), m["task"], m["level"], int(m["seed"]), len(frames),
+                         list(m["sub_instructions"]), kf, objects=list(m.get("objects", [])))
+        wanted: set[int] = set()
+        if "keyframes" in keep or keep == "all":
+            wanted |= set(kf)
+        if "boundaries" in keep or keep == "all":
+            wanted |= {min(max(b, 0), len(frames) - 1) for b in ep.boundaries}
+        if keep == "all":
+            wanted = set(range(len(frames)))
+        ep.frames = {i: frames[i] for i in sorted(wanted)}
+        out.append(ep)
+    if len(out) != len(lines):
+        raise ValueError(f"{root}: the sidecar lists {len(lines)} episodes, the videos hold {len(out)}")
+    return out
+
+
+def split_by_task(episodes: Sequence[DemoEpisode], test_per_task: int) -> tuple[list[DemoEpisode], list[DemoEpisode]]:
+    """(train, test): the last ``test_per_task`` episodes of every (task, level), by seed, are held out."""
+    groups: dict[tuple[str, str], list[DemoEpisode]] = defaultdict(list)
+    for ep in episodes:
+        groups[(ep.task, ep.level)].append(ep)
+    train, test = [], []
+    for key in sorted(groups):
+        eps = sorted(groups[key], key=lambda e: e.seed)
+        n_test = min(test_per_task, max(0, len(eps) - 1))  # keep at least one episode of each task to train on
+        train += eps[: len(eps) - n_test]
+        test += eps[len(eps) - n_test:]
+    return sorted(train, key=lambda e: e.index), sorted(test, key=lambda e: e.index)
+
+
+# ------------------------------------------------------------------------------ captioner examples
+@dataclass(frozen=True)
+class CaptionExample:
+    episode: int            # position of the episode in the list given to caption_examples
+    frames: tuple[int, ...]  # frame indices (key frames of the clip)
+    texts: tuple[str, ...]   # its sub-instructions, in order
+
+
+def caption_examples(episodes: Sequence[DemoEpisode], clips: bool = False) -> list[CaptionExample]:
+    """Whole episodes (and, with ``clips``, every contiguous run of sub-goals) with their key frames.
+
+    A clip of sub-goals i..j starts at the key frame nearest the boundary before sub-goal i and
+    ends at the one nearest the boundary after j; clips whose boundaries have no key frame of
+    their own (sweeps, where the spatula never leaves the view) are skipped.
+    """
+    out: list[CaptionExample] = []
+    for e, ep in enumerate(episodes):
+        out.append(CaptionExample(e, tuple(ep.keyframes), tuple(ep.texts)))
+        n = len(ep.sub_instructions)
+        if not clips or n < 2:
+            continue
+        kf = np.asarray(ep.keyframes)
+        # key frame position of each boundary (None when no key frame lies in the rest period after it)
+        pos: list[int | None] = [0]
+        for b in ep.boundaries[1:]:
+            near = np.nonzero((kf >= b - 1) & (kf <= b + 12))[0]
+            pos.append(int(near[0]) if len(near) else None)
+        pos[-1] = len(kf) - 1
+        for i in range(n):
+            for j in range(i, n):
+                if (i, j) == (0, n - 1) or pos[i] is None or pos[j + 1] is None or pos[j + 1] <= pos[i]:
+                    continue
+                out.append(CaptionExample(e, tuple(int(v) for v in kf[pos[i]:pos[j + 1] + 1]),
+                                          tuple(ep.texts[i:j + 1])))
+    return out
+
+
+# ------------------------------------------------------------------------------ reward examples
+@dataclass(frozen=True)
+class RewardExample:
+    episode: int     # position of the episode in the list given to reward_examples
+    subgoal: int     # sub-goal index in the episode
+    frame: int       # frame index (a boundary frame)
+    positive: str
+    negative: str
+    holds: bool      # the positive assertion holds in the frame
+    direct: bool     # the frame is the sub-goal's own before / after frame (the evaluation pairs)
+
+
+def reward_examples(episodes: Sequence[DemoEpisode], extended: bool = False) -> list[RewardExample]:
+    """(frame, assertion pair, truth) at sub-goal boundaries, with the truth known from the labels.
+
+    Direct pairs: the positive holds in the settled frame after sub-goal i (the simulator checked
+    it when labelling) and does not hold in the boundary frame before it - unless the episode
+    asserted the same positive earlier (``follow_motion`` repeating a move, two sweeps of
+    identically described blocks): those "before" frames are ambiguous and skipped.
+
+    ``extended`` adds later and earlier boundaries: the positive keeps holding after sub-goal i
+    until a later sub-goal moves the same object; the negative holds at earlier boundaries back
+    to the last earlier sub-goal that moved the same object (before it, e.g. at reset for "put
+    ... back where it was", the truth is not known from the labels).
+    """
+    out: list[RewardExample] = []
+    for e, ep in enumerate(episodes):
+        subs = ep.sub_instructions
+        b = ep.boundaries
+        for i, s in enumerate(subs):
+            obj = (s.get("objects") or [None])[0]
+            pos, neg = s["positive"], s["negative"]
+            out.append(RewardExample(e, i, b[i + 1], pos, neg, True, True))
+            repeated = any(t["positive"] == pos for t in subs[:i])
+            if not repeated:
+                out.append(RewardExample(e, i, b[i], pos, neg, False, True))
+            if not extended:
+                continue
+            for k in range(i + 1, len(subs)):          # after: until the object moves again
+                if (subs[k].get("objects") or [None])[0] == obj:
+                    break
+                out.append(RewardExample(e, i, b[k + 1], pos, neg, True, False))
+            if repeated:
+                continue
+            for k in range(i - 1, -1, -1):             # before: back to the object's previous move
+                if (subs[k].get("objects") or [None])[0] == obj:
+                    break
+                out.append(RewardExample(e, i, b[k], pos, neg, False, False))
+    return out
+
+
+# ------------------------------------------------------------------------------ batching
+@dataclass(frozen=True)
+class BucketSampler:
+    """Batches whose examples all have the same length (frames per video): no padding frames.
+
+    Each epoch shuffles every length bucket with a seeded generator, cuts it into batches (a
+    bucket's last, partial batch wraps around it) and shuffles the batch order; step ``s`` of
+    process ``rank`` out of ``world`` takes batch ``s * world + rank``, so the order depends only
+    on (seed, step, rank, world), as with :class:`pipelines.models.training.EpochSampler`.
+
+    >>> lengths = (2, 2, 3, 3, 3)
+    >>> s = BucketSampler(lengths, 2, seed=0)
+    >>> s.batches_per_epoch, all(len({lengths[i] for i in s.indices(k)}) == 1 for k in range(10))
+    (3, True)
+    """
+
+    lengths: tuple[int, ...]
+    batch_size: int
+    seed: int = 0
+
+    @property
+    def batches_per_epoch(self) -> int:
+        return sum(-(-n // self.batch_size) for n in Counter(self.lengths).values())
+
+    def epoch(self, e: int) -> list[np.ndarray]:
+        """The batches (index arrays) of epoch ``e``, in order."""
+        return _epoch(self, int(e))
+
+    def indices(self, step: int, rank: int = 0, world: int = 1) -> np.ndarray:
+        if not self.lengths:
+            raise ValueError("BucketSampler: the dataset is empty")
+        e, j = divmod(step * world + rank, self.batches_per_epoch)
+        return self.epoch(e)[j]
+
+
+@lru_cache(maxsize=4)
+def _epoch(sampler: BucketSampler, e: int) -> list[np.ndarray]:
+    rng = np.random.default_rng([sampler.seed, e])
+    lengths = np.asarray(sampler.lengths)
+    batches = []
+    for length in sorted(set(sampler.lengths)):
+        idx = rng.permutation(np.nonzero(lengths == length)[0])
+        for s in range(0, len(idx), sampler.batch_size):
+            batches.append(np.resize(np.roll(idx, -s), sampler.batch_size))
+    return [batches[k] for k in rng.permutation(len(batches))]
+
+
+# ------------------------------------------------------------------------------ cached model inputs
+class FrameCache:
+    """Model inputs of single frames, computed once per frame (a frozen tower's features, say).
+
+    ``prepare(images (B, 3, H, W) in [0, 1]) -> (B, ...)`` runs in batches under ``no_grad``;
+    results are kept as float16 when ``half`` (half the memory; float32 again on the way out).
+    Keys are (set name, episode position in that set, frame index).
+    """
+
+    def __init__(self, episodes_by_set: dict[str, Sequence[DemoEpisode]], prepare, batch_size: int = 32,
+                 half: bool = True):
+        import time
+
+        import torch
+
+        self.items: dict[tuple[str, int, int], Any] = {}
+        keys, frames = [], []
+        for name, eps in episodes_by_set.items():
+            for e, ep in enumerate(eps):
+                for i, img in ep.frames.items():
+                    keys.append((name, e, i))
+                    frames.append(img)
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            for s in range(0, len(frames), batch_size):
+                x = torch.from_numpy(np.stack(frames[s:s + batch_size])).permute(0, 3, 1, 2).float().div_(255.0)
+                y = prepare(x)
+                y = y.half() if half else y
+                for k, v in zip(keys[s:s + batch_size], y, strict=True):
+                    self.items[k] = v
+        self.seconds = time.perf_counter() - t0
+        log.info("frame cache: %d frames prepared in %.1f s", len(frames), self.seconds)
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def get(self, name: str, episode: int, frame: int):
+        try:
+            return self.items[(name, episode, frame)].float()
+        except KeyError:
+            raise KeyError(f"frame cache: no frame {frame} of episode {episode} in set {name!r}") from None
+
+    def stack(self, name: str, episode: int, frames: Sequence[int]):
+        """(K, ...) for the given frames of one episode."""
+        import torch
+
+        return torch.stack([self.get(name, episode, i) for i in frames])
+
+
+# ------------------------------------------------------------------------------ run identity
+#: TrainConfig fields that change how a run is carried out, not what it computes (kept out of fingerprints)
+RUNTIME_KEYS = ("max_minutes", "resume", "progress", "threads", "eval_every", "checkpoint_every", "log_every",
+                "keep_checkpoints")
+
+
+def schedule_fields(train_config) -> dict[str, Any]:
+    """The fields of a TrainConfig that decide the result (for checkpoint fingerprints)."""
+    from pipelines.models.training import as_dict
+
+    return {k: v for k, v in as_dict(train_config).items() if k not in RUNTIME_KEYS}
+
+
+def sidecar_hash(root: str | Path) -> str:
+    """Identifies a demo dataset (its sub-goal sidecar) in checkpoint fingerprints."""
+    import hashlib
+
+    p = Path(root) / SIDECAR
+    return hashlib.sha256(p.read_bytes()).hexdigest()[:16] if p.exists() else ""
+
+
+def headline_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
+    """The small JSON DVC compares: the top-level numbers, the training minutes and, per evaluation
+    set (``test_*``), its overall figures (no per-task rows, no samples)."""
+    out: dict[str, Any] = {k: v for k, v in metrics.items() if not isinstance(v, dict | list)}
+    if isinstance(metrics.get("train"), dict) and "minutes" in metrics["train"]:
+        out["train_minutes"] = metrics["train"]["minutes"]
+    for name, v in metrics.items():
+        if name.startswith("test_") and isinstance(v, dict):
+            out[name] = {k: x for k, x in v.items() if not isinstance(x, dict | list)}
+    return out
+
+
+def code_hash(*modules: Any) -> str:
+    """Identifies the source of ``modules`` in checkpoint fingerprints: after a code change a stage
+    trains afresh instead of resuming (or declaring finished) a run of the old code."""
+    import hashlib
+    import inspect
+
+    h = hashlib.sha256()
+    for m in modules:
+        h.update(Path(inspect.getfile(m)).read_bytes())
+    return h.hexdigest()[:16]
+
+
+# ------------------------------------------------------------------------------ object tags
+def object_words(episodes: Sequence[DemoEpisode]) -> dict[str, dict[str, str]]:
+    """How the sub-instructions name each shape and texture, read off the episodes' objects.
+
+    An object's description is "<texture words> <shape words>" ("yellow and green stripe letter
+    G"); a shape's words are the longest word suffix shared by the descriptions of its objects of
+    different textures, the texture's words what precedes them. Returns {"shape": {name: words},
+    "texture": {name: words}} for the names seen (a shape seen with one texture only is skipped).
+    """
+    by_shape: dict[str, set[tuple[str, ...]]] = defaultdict(set)
+    for ep in episodes:
+        for o in ep.objects:
+            by_shape[o["shape"]].add(tuple(str(o["description"]).split()))
+    shapes: dict[str, str] = {}
+    for name, descs in by_shape.items():
+        if len(descs) < 2:
+            continue
+        d = sorted(descs)
+        n = 0
+        while all(len(x) > n for x in d) and len({x[len(x) - 1 - n] for x in d}) == 1:
+            n += 1
+        if n:
+            shapes[name] = " ".join(d[0][len(d[0]) - n:])
+    textures: dict[str, str] = {}
+    for ep in episodes:
+        for o in ep.objects:
+            words = str(o["description"]).split()
+            sw = shapes.get(o["shape"], "").split()
+            if sw and words[len(words) - len(sw):] == sw and len(words) > len(sw):
+                textures.setdefault(o["texture"], " ".join(words[: len(words) - len(sw)]))
+    return {"shape": shapes, "texture": textures}
+
+
+def object_tags(vision_dir: str | Path, heads: Sequence[str], episodes: Sequence[DemoEpisode]
+                ) -> dict[str, list[str]]:
+    """Per tower head in ``heads`` (texture, shape), the words of each of the tower's classes as the
+    sub-instructions say them (:func:`object_words`; a class the episodes never show falls back to
+    its name with spaces: "red_swirl" -> "red swirl"); "" for background. Empty when the tower has no
+    classes file (scratch, published towers) or ``heads`` is empty."""
+    p = Path(vision_dir) / "config.json"
+    if not heads or not p.exists():
+        return {}
+    classes = json.loads(p.read_text()).get("classes", {})
+    words = object_words(episodes)
+    out = {}
+    for h in heads:
+        if h not in classes or h not in words:
+            raise ValueError(f"tag_heads: {h!r} is not a tower head with class words (tower heads: {sorted(classes)}; "
+                             f"nameable: {sorted(words)})")
+        out[h] = ["" if i == 0 else words[h].get(n, n.replace("_", " ")) for i, n in enumerate(classes[h])]
+    return out
+
+
+def renamable_classes(vision_dir: str | Path, head: str, episodes: Sequence[DemoEpisode]) -> list[int]:
+    """The tower's classes of ``head`` whose names can be swapped without changing what a caption
+    says: every texture; for shapes, those never seen as a base ("into" / "on" follow the base's
+    shape, so renaming a bowl as a square would change the sentence, not just a name)."""
+    p = Path(vision_dir) / "config.json"
+    names = json.loads(p.read_text()).get("classes", {}).get(head, []) if p.exists() else []
+    bases = {o.get("shape") for ep in episodes for o in ep.objects if o.get("role") == "base"}
+    return [i for i, n in enumerate(names) if i > 0 and not (head == "shape" and n in bases)]

@@ -1,0 +1,387 @@
+"""Stage `train_captioner`: MultiReAct's video captioner (GIT + temporal embedding + LoRA), trained and evaluated.
+
+Reads the demos stage's LeRobot dataset (``captioner.demos_dir``): the top camera's video of every
+episode, decoded once, its key frames (:func:`pipelines.models.captioner.keyframe_indices`, found
+from the pixels as at inference) and its sub-instructions (``meta/subgoals.jsonl``). The last
+``captioner.test_per_task`` episodes of every task (by seed) are held out; training uses the
+others, whole and (``captioner.clips``) cut into every contiguous run of sub-goals.
+
+Training (:class:`pipelines.models.training.Trainer`): phase ``base`` trains the small GIT (the
+frozen pretrained tower's features computed once per frame), phase ``lora`` then trains LoRA on
+the text decoder's attention plus the image side (projector, visual projection, temporal
+embeddings); the ``paper`` profile skips ``base`` (``captioner.train.max_steps: 0``) and adapts a
+published GIT checkpoint with LoRA only.
+
+Evaluation (greedy decoding): held-out episodes of the training tasks (``test_id``) and, when
+``captioner.heldout_dir`` holds demos recorded at other levels (the ``demos_heldout`` stage: L2
+swapped texture pools, L3 held-out shapes and textures), one set per level (``test_L2`` ...): exact
+match of the whole list, per-sub-instruction accuracy, count accuracy, token F1, BLEU-4, per
+task; plus samples. Outputs: ``captioner.out_dir`` (models/captioner/: config.json, tokenizer/,
+model.safetensors, adapter/, metrics.json), the learning curve (``captioner.curve`` .csv/.json,
+``captioner.figure``), the headline figures for DVC (``captioner.metrics``); checkpoints in
+``captioner.checkpoint_dir`` (a killed run resumes).
+
+Commands:
+    python -m pipelines.train_captioner
+    python -m pipelines.train_captioner captioner.train.max_steps=20 captioner.lora.train.max_steps=10
+    python -m pipelines.train_captioner --params params.yaml
+    accelerate launch --num_processes 2 --cpu -m pipelines.train_captioner captioner.train.threads=1 \
+        captioner.lora.train.threads=1
+
+Example:
+    >>> from pipelines.config import compose
+    >>> cfg = with_group(compose(), "captioner")
+    >>> model_config(cfg).frames, cfg.captioner.out_dir
+    (6, 'models/captioner')
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from pipelines.config import ROOT, stage_main
+from pipelines.pretrain_vision import with_group
+
+log = logging.getLogger("pipelines.train_captioner")
+
+
+def _abs(p: str | Path) -> Path:
+    q = Path(p)
+    return q if q.is_absolute() else ROOT / q
+
+
+def model_config(cfg: DictConfig, episodes: Sequence = ()):
+    """The :class:`~pipelines.models.captioner.CaptionerConfig` of ``cfg.captioner.model``; with the
+    training ``episodes``, object tags (``captioner.tag_heads``) named from the tower's classes."""
+    from pipelines.models.captioner import CaptionerConfig
+    from pipelines.models.demo_clips import object_tags
+
+    d = OmegaConf.to_container(cfg.captioner.model, resolve=True)
+    if episodes and d.get("git_source", "config") == "config" and d.get("vision_source") not in ("scratch", "git"):
+        d["tags"] = object_tags(_abs(d["vision_source"]), list(cfg.captioner.get("tag_heads") or []), episodes)
+    try:
+        return CaptionerConfig(**d)
+    except TypeError as exc:
+        valid = sorted(CaptionerConfig.__dataclass_fields__)
+        raise ValueError(f"captioner.model: {exc} (valid keys: {valid})") from exc
+
+
+class FrameStore:
+    """GIT inputs of single frames, computed once (:class:`~pipelines.models.demo_clips.FrameCache`): the
+    frozen tower's feature maps, or the frames themselves when the image encoder is not ours."""
+
+    def __init__(self, model, episodes_by_set: dict[str, list], batch_size: int = 32):
+        from pipelines.models.demo_clips import FrameCache
+
+        self.model = model
+        prepare = model.frame_encoder.features if model.caches_features else (lambda x: x)
+        self.cache = FrameCache(episodes_by_set, prepare, batch_size, half=model.caches_features)
+
+    def video(self, name: str, episode: int, frames: Sequence[int]):
+        """One GIT input (K, ...) for the given frames."""
+        x = self.cache.stack(name, episode, frames)[None]
+        return (self.model.video_inputs(x) if self.model.caches_features else self.model.pixel_values(x))[0]
+
+
+def decode_set(model, store: FrameStore, name: str, episodes: list, batch_size: int) -> list[list[str]]:
+    """Greedy sub-instructions of every episode of one evaluation set."""
+    import torch
+
+    from pipelines.models.captioner import parse_caption, select_frames
+
+    c = model.config
+    frames = [select_frames(ep.keyframes, c.frames, pad=c.pad_frames) for ep in episodes]
+    out: list[list[str] | None] = [None] * len(episodes)
+    by_len: dict[int, list[int]] = defaultdict(list)  # one batch holds videos of one length
+    for i, f in enumerate(frames):
+        by_len[len(f)].append(i)
+    for ix in by_len.values():
+        for s in range(0, len(ix), batch_size):
+            part = ix[s:s + batch_size]
+            pv = torch.stack([store.video(name, i, frames[i]) for i in part])
+            for i, t in zip(part, model.generate(pv), strict=True):
+                out[i] = parse_caption(t)
+    return out  # type: ignore[return-value]
+
+
+def evaluate_set(model, store: FrameStore, name: str, episodes: list, batch_size: int,
+                 samples: int = 0) -> dict[str, Any]:
+    """Caption metrics of one set, overall and per task (+ a few samples)."""
+    from pipelines.models.captioner import caption_metrics
+
+    preds = decode_set(model, store, name, episodes, batch_size)
+    refs = [ep.texts for ep in episodes]
+    res: dict[str, Any] = {k: (round(v, 4) if isinstance(v, float) else v)
+                           for k, v in caption_metrics(preds, refs).items()}
+    by_task: dict[str, list[int]] = defaultdict(list)
+    for i, ep in enumerate(episodes):
+        by_task[ep.task].append(i)
+    res["per_task"] = {t: {k: (round(v, 4) if isinstance(v, float) else v) for k, v in
+                           caption_metrics([preds[i] for i in ix], [refs[i] for i in ix]).items()}
+                       for t, ix in sorted(by_task.items())}
+    if samples:
+        res["samples"] = [{"task": episodes[i].task, "seed": episodes[i].seed, "reference": refs[i],
+                           "predicted": preds[i]} for i in range(min(samples, len(episodes)))]
+    return res
+
+
+def keyframe_stats(episodes: list) -> dict[str, float]:
+    """How often the key frames found from the pixels match the episode's sub-goal boundaries."""
+    n = len(episodes)
+    if not n:
+        return {}
+    count = sum(len(ep.keyframes) >= len(ep.sub_instructions) + 1 for ep in episodes)
+    return {"episodes": n, "mean_keyframes": round(float(np.mean([len(ep.keyframes) for ep in episodes])), 3),
+            "at_least_one_per_subgoal": round(count / n, 4)}
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    """Train and evaluate the captioner; returns (and writes) its metrics."""
+    import torch
+
+    from pipelines.datasets.scenes import staged_output, write_json
+    from pipelines.models.captioner import (
+        Captioner,
+        Renamer,
+        apply_lora,
+        build_word_tokenizer,
+        format_caption,
+        select_frames,
+        trainable_names,
+    )
+    from pipelines.models.demo_clips import (
+        BucketSampler,
+        caption_examples,
+        code_hash,
+        headline_metrics,
+        load_demo_episodes,
+        renamable_classes,
+        schedule_fields,
+        sidecar_hash,
+        split_by_task,
+    )
+    from pipelines.models.training import (
+        EpochSampler,
+        LearningCurve,
+        NonFiniteLossError,
+        TrainConfig,
+        Trainer,
+        fingerprint,
+        trainable_summary,
+    )
+
+    cfg = with_group(cfg, "captioner")
+    cc = cfg.captioner
+    mcfg = model_config(cfg)
+    tc = TrainConfig.from_dict(OmegaConf.to_container(cc.train, resolve=True)) if cc.train.max_steps else None
+    lc = OmegaConf.to_container(cc.lora, resolve=True)
+    ltc = TrainConfig.from_dict(lc["train"]) if lc["enabled"] else None
+    if tc is None and ltc is None:
+        raise ValueError("captioner: nothing to train (train.max_steps is 0 and lora.enabled is false)")
+    threads = (tc or ltc).threads
+    if threads:
+        torch.set_num_threads(int(threads))
+
+    # -- data
+    t0 = time.perf_counter()
+    demos = _abs(cc.demos_dir)
+    episodes = load_demo_episodes(demos, cc.camera, mcfg.keyframes, cc.repo_id, keep="keyframes")
+    train_eps, test_eps = split_by_task(episodes, int(cc.test_per_task))
+    mcfg = model_config(cfg, train_eps)  # object tags named from the training episodes
+    sets: dict[str, list] = {"train": train_eps, "test_id": test_eps}
+    held = _abs(cc.heldout_dir) if cc.get("heldout_dir") else None
+    if held is not None and (held / "meta" / "info.json").exists():
+        for ep in load_demo_episodes(held, cc.camera, mcfg.keyframes, cc.repo_id, keep="keyframes"):
+            sets.setdefault(f"test_{ep.level}", []).append(ep)
+    elif held is not None:
+        log.warning("captioner: %s does not exist: no held-out-object evaluation (run the demos_heldout stage)", held)
+    log.info("captioner: %s episodes loaded in %.1f s", {k: len(v) for k, v in sets.items()}, time.perf_counter() - t0)
+
+    # -- model
+    if mcfg.tokenizer == "words":
+        tags = [t for names in mcfg.tags.values() for t in names]  # tag words must be in the vocabulary
+        tok = build_word_tokenizer([format_caption(ep.texts) for ep in train_eps] + tags)
+    else:
+        from transformers import AutoTokenizer
+
+        tok = AutoTokenizer.from_pretrained(mcfg.tokenizer)
+    torch.manual_seed(int(cfg.seed))
+    model = Captioner(mcfg, tok, root=ROOT)
+    store = FrameStore(model, sets, int(cc.eval_batch_size))
+    examples = caption_examples(train_eps, clips=bool(cc.clips))
+    k = mcfg.frames
+    example_frames = [select_frames(ex.frames, k, pad=mcfg.pad_frames) for ex in examples]
+    log.info("captioner: %d training examples (%d episodes), vocabulary %d, %d image tokens", len(examples),
+             len(train_eps), len(tok), model.image_tokens)
+    eval_n = cc.get("eval_episodes")
+    eval_eps = test_eps[: int(eval_n)] if eval_n else test_eps
+
+    rename_p = float(cc.get("rename_objects", 0.0))
+    renamers = {h: Renamer(mcfg.tags[h], renamable_classes(_abs(mcfg.vision_source), h, train_eps))
+                for h in mcfg.tags} if rename_p > 0 else {}
+
+    def sampler(config: TrainConfig):
+        if mcfg.pad_frames:  # every video has `frames` frames
+            return EpochSampler(len(examples), config.batch_size, config.seed)
+        return BucketSampler(tuple(len(f) for f in example_frames), config.batch_size, config.seed)
+
+    def make_batch_fn(config: TrainConfig):
+        def batch_fn(step: int, rank: int, world: int):
+            idx = sampler(config).indices(step, rank, world)
+            pv = torch.stack([store.video("train", examples[i].episode, example_frames[i]) for i in idx])
+            texts = [format_caption(examples[i].texts) for i in idx]
+            batch: dict[str, Any] = {}
+            rng = np.random.default_rng([config.seed, step, rank, 13])
+            if renamers and rng.random() < rename_p:  # counterfactual object names (captions and tags alike)
+                batch["renaming"] = {}
+                for head, r in renamers.items():
+                    perm = r.permutation(rng)
+                    texts = [r.apply(t, perm)[0] for t in texts]
+                    batch["renaming"][head] = r.apply("", perm)[1]
+            return {**batch, "pixel_values": pv, **model.encode_texts(texts)}
+        return batch_fn
+
+    def eval_fn(m, step):
+        if not eval_eps:
+            return {}
+        res = evaluate_set(m, store, "test_id", eval_eps, int(cc.eval_batch_size))
+        return {"test_id_sub_instruction_accuracy": res["sub_instruction_accuracy"],
+                "test_id_exact_match": res["exact_match"], "test_id_token_f1": res["token_f1"]}
+
+    def loss_fn(m, batch):
+        return m.loss(batch)
+
+    base_fp = {"model": mcfg.to_dict(), "seed": int(cfg.seed), "data": sidecar_hash(demos), "rename": rename_p,
+               "code": code_hash(*code_modules()), "clips": bool(cc.clips),
+               "test_per_task": int(cc.test_per_task)}
+    ckpt = _abs(cc.checkpoint_dir)
+    curve = LearningCurve()
+    phases: dict[str, Any] = {}
+    steps_done = 0
+    trainer = None
+    if tc is not None:
+        fp = fingerprint({**base_fp, "train": schedule_fields(tc)})
+        trainer = Trainer("captioner", model, tc, loss_fn, make_batch_fn(tc), eval_fn=eval_fn,
+                          checkpoint_dir=ckpt / "base", phase="base", fingerprint=fp)
+        res = trainer.fit()
+        if not res.ok:
+            raise NonFiniteLossError(res.message)
+        model = trainer.unwrapped
+        curve.extend(res.curve)
+        steps_done = res.step
+        phases["base"] = _phase_summary(res, tc, trainer.world, model)
+    if ltc is not None:
+        apply_lora(model, int(lc["r"]), int(lc["alpha"]), float(lc["dropout"]), tuple(lc["target_modules"]),
+                   tuple(lc["train_modules"]))
+        fp = fingerprint({**base_fp, "base": phases.get("base", {}).get("fingerprint_steps"),
+                          "base_train": schedule_fields(tc) if tc else None,
+                          "lora": {k2: v for k2, v in lc.items() if k2 != "train"},
+                          "train": schedule_fields(ltc)})
+        trainer = Trainer("captioner", model, ltc, loss_fn, make_batch_fn(ltc), eval_fn=eval_fn,
+                          checkpoint_dir=ckpt / "lora", phase="lora", step_offset=steps_done, fingerprint=fp)
+        res = trainer.fit()
+        if not res.ok:
+            raise NonFiniteLossError(res.message)
+        model = trainer.unwrapped
+        curve.extend(res.curve)
+        phases["lora"] = _phase_summary(res, ltc, trainer.world, model)
+        phases["lora"]["trainable_names_sample"] = trainable_names(model)[:6]
+    if trainer is not None and not trainer.is_main:
+        return {}
+
+    # -- evaluation
+    model.eval()
+    metrics: dict[str, Any] = {
+        "profile": cfg.get("profile", "default"),
+        "train": {"phases": phases, "minutes": round(sum(p["minutes"] for p in phases.values()), 2),
+                  "episodes": len(train_eps), "examples": len(examples), "vocabulary": len(tok),
+                  "image_tokens": model.image_tokens, **trainable_summary(model)},
+        "keyframes": {name: keyframe_stats(eps) for name, eps in sets.items()},
+    }
+    t1 = time.perf_counter()
+    n_samples = int(cc.get("samples", 5))
+    for name, eps in sets.items():
+        if name == "train" or not eps:
+            continue
+        metrics[name] = evaluate_set(model, store, name, eps, int(cc.eval_batch_size), n_samples)
+    metrics["eval_seconds"] = round(time.perf_counter() - t1, 1)
+    if "test_id" in metrics and metrics["test_id"]["episodes"]:
+        for key in ("sub_instruction_accuracy", "exact_match", "token_f1", "bleu4"):
+            metrics[f"test_id_{key}"] = metrics["test_id"][key]
+        metrics["target_sub_instruction_accuracy"] = float(cc.target_sub_instruction_accuracy)
+        target = float(cc.target_sub_instruction_accuracy)
+        metrics["target_reached"] = bool(metrics["test_id_sub_instruction_accuracy"] >= target)
+    with staged_output(_abs(cc.out_dir)) as tmp:
+        model.save_pretrained(tmp)
+        write_json(tmp / "metrics.json", metrics)
+        (tmp / "README.md").write_text(readme(cc, metrics))
+    write_json(_abs(cc.metrics), headline_metrics(metrics))
+    curve.save(_abs(str(cc.curve) + ".csv"), _abs(str(cc.curve) + ".json"))
+    curve.save_split(_abs(str(cc.curve)))  # <curve>_train.csv / <curve>_eval.csv for dvc plots
+    curve.plot(_abs(cc.figure), "video captioner (GIT + temporal embedding; base then LoRA): loss and held-out "
+               "per-sub-instruction accuracy", metrics=["test_id_sub_instruction_accuracy", "test_id_exact_match",
+                                                       "test_id_token_f1"])
+    log.info("captioner: held-out per-sub-instruction accuracy %s, exact match %s",
+             metrics.get("test_id_sub_instruction_accuracy"), metrics.get("test_id_exact_match"))
+    return metrics
+
+
+def readme(cc: DictConfig, metrics: dict[str, Any]) -> str:
+    """The README of the model folder: what it is, how to load it, its headline figures."""
+    rows = "\n".join(f"| {k} | {v['episodes']} | {v['sub_instruction_accuracy']:.3f} | {v['exact_match']:.3f} | "
+                     f"{v['object_accuracy']:.3f} | {v['token_f1']:.3f} | {v['bleu4']:.3f} |"
+                     for k, v in metrics.items() if k.startswith("test_") and isinstance(v, dict))
+    return f"""# {cc.out_dir}: MultiReAct video captioner (GIT + temporal embedding, LoRA)
+
+Written by `python -m pipelines.train_captioner` (stage `train_captioner`), profile `{metrics['profile']}`,
+from `{cc.demos_dir}`: {metrics['train']['episodes']} training episodes ({metrics['train']['examples']} examples with
+clips), {metrics['train']['minutes']} training minutes. Files: `config.json`, `tokenizer/`, `model.safetensors` (every
+non-LoRA weight, the frozen tower's included), `adapter/` (the LoRA weights, peft `save_pretrained`),
+`metrics.json` (all figures, per task, samples).
+
+```python
+from pipelines.models.captioner import Captioner, video_captioning
+subs = video_captioning(frames, model="{cc.out_dir}")   # frames: (T, H, W, 3) uint8 top-camera video
+```
+
+| set | episodes | per-sub-instruction acc. | exact match | moved-object acc. | token F1 | BLEU-4 |
+|---|---|---|---|---|---|---|
+{rows}
+
+Target (issue 5): per-sub-instruction accuracy >= {cc.target_sub_instruction_accuracy} on `test_id`
+(reached: {metrics.get('target_reached')}). See reports/figures/ for the learning curve.
+"""
+
+
+def code_modules() -> list:
+    """The modules whose source decides what this stage trains (in its checkpoint fingerprints)."""
+    import pipelines.models.captioner as model_mod
+    import pipelines.models.demo_clips as demo_clips_mod
+    import pipelines.models.training as training_mod
+    import pipelines.models.vision as vision_mod
+
+    return [model_mod, demo_clips_mod, training_mod, vision_mod]
+
+
+def _phase_summary(res, tc, world: int, model) -> dict[str, Any]:
+    from pipelines.models.training import trainable_summary
+
+    return {"steps": res.step, "stopped_by": res.stopped_by, "minutes": round(res.elapsed_s / 60, 2),
+            "samples_per_s": round(res.step * tc.batch_size * world / max(res.elapsed_s, 1e-9), 2),
+            "processes": world, "fingerprint_steps": res.step, **trainable_summary(model)}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return stage_main(run, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

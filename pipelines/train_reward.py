@@ -1,0 +1,359 @@
+"""Stage `train_reward`: MultiReAct's CLIP-style reward, trained on demo frames and checked against ground truth.
+
+Reads the demos stage's LeRobot dataset (``reward.demos_dir``): per episode the top camera's
+frame 0 and the settled last frame of every sub-goal (the boundary frames), and the sub-goals'
+positive / negative assertions (``meta/subgoals.jsonl``). The last ``reward.test_per_task``
+episodes of every task (by seed) are held out, as for the captioner.
+
+Training examples (:func:`pipelines.models.demo_clips.reward_examples`, ``extended``): the frame
+after a sub-goal with its positive assertion holding, the frame before it with the negative
+holding, plus the later / earlier boundaries at which the truth still follows from the labels.
+Loss: positive-vs-negative cross-entropy + in-batch CLIP loss (:meth:`pipelines.models.reward.RewardModel.loss`).
+
+Evaluation: agreement of the reward's decision (positive scores >= negative) with the ground
+truth on the held-out episodes' direct pairs (the frame before and the frame after each
+sub-goal): ``test_id`` (held-out episodes of the training tasks) and, from
+``reward.heldout_dir`` (the ``demos_heldout`` stage), ``test_L2`` (texture pools swapped) and
+``test_L3`` (held-out shapes and textures); overall, before / after, per sub-goal kind and per
+task; plus the extended pairs. Outputs: ``reward.out_dir`` (models/reward/: config.json,
+tokenizer/, model.safetensors, adapter/ when LoRA is on, metrics.json), the learning curve
+(``reward.curve`` .csv/.json, ``reward.figure``), the headline figures for DVC (``reward.metrics``);
+checkpoints in ``reward.checkpoint_dir``.
+
+Commands:
+    python -m pipelines.train_reward
+    python -m pipelines.train_reward reward.train.max_steps=30
+    python -m pipelines.train_reward --params params.yaml
+    accelerate launch --num_processes 2 --cpu -m pipelines.train_reward reward.train.threads=1
+
+Example:
+    >>> from pipelines.config import compose
+    >>> cfg = with_group(compose(), "reward")
+    >>> model_config(cfg).pool, cfg.reward.out_dir
+    (2, 'models/reward')
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from pipelines.config import ROOT, stage_main
+from pipelines.pretrain_vision import with_group
+
+log = logging.getLogger("pipelines.train_reward")
+
+
+def _abs(p: str | Path) -> Path:
+    q = Path(p)
+    return q if q.is_absolute() else ROOT / q
+
+
+def model_config(cfg: DictConfig, episodes: Sequence = ()):
+    """The :class:`~pipelines.models.reward.RewardConfig` of ``cfg.reward.model``; with the training
+    ``episodes``, object tags (``reward.tag_heads``) named from the tower's classes."""
+    from pipelines.models.demo_clips import object_tags
+    from pipelines.models.reward import RewardConfig
+
+    d = OmegaConf.to_container(cfg.reward.model, resolve=True)
+    if episodes and d.get("clip_source", "config") == "config" and d.get("vision_source") not in ("scratch", "clip"):
+        d["tags"] = object_tags(_abs(d["vision_source"]), list(cfg.reward.get("tag_heads") or []), episodes)
+    try:
+        return RewardConfig(**d)
+    except TypeError as exc:
+        raise ValueError(f"reward.model: {exc} (valid keys: {sorted(RewardConfig.__dataclass_fields__)})") from exc
+
+
+def judge_examples(model, cache, name: str, examples: Sequence, batch_size: int) -> np.ndarray:
+    """The reward's decision (positive >= negative) for every example of one set."""
+    import torch
+
+    out = []
+    for s in range(0, len(examples), batch_size):
+        part = examples[s:s + batch_size]
+        pv = torch.stack([cache.get(name, ex.episode, ex.frame) for ex in part])
+        if not model.caches_features:
+            pv = model.pixel_values(pv)
+        out.append(model.judge(pv, [ex.positive for ex in part], [ex.negative for ex in part], features=True))
+    return np.concatenate(out) if out else np.zeros(0, dtype=bool)
+
+
+def agreement(model, cache, name: str, episodes: list, examples: Sequence, batch_size: int) -> dict[str, Any]:
+    """Agreement with the ground truth: overall, before / after, per sub-goal kind and per task."""
+    if not examples:
+        return {"pairs": 0}
+    said = judge_examples(model, cache, name, examples, batch_size)
+    truth = np.array([ex.holds for ex in examples])
+    ok = said == truth
+
+    def rate(mask) -> float | None:
+        return round(float(ok[mask].mean()), 4) if mask.any() else None
+
+    kinds = np.array([episodes[ex.episode].sub_instructions[ex.subgoal].get("kind", "?") for ex in examples])
+    tasks = np.array([episodes[ex.episode].task for ex in examples])
+    return {"pairs": int(len(ok)), "agreement": rate(np.ones_like(ok)), "after_agreement": rate(truth),
+            "before_agreement": rate(~truth), "said_holds_rate": round(float(said.mean()), 4),
+            "per_kind": {k: {"pairs": int((kinds == k).sum()), "agreement": rate(kinds == k)}
+                         for k in sorted(set(kinds))},
+            "per_task": {t: {"pairs": int((tasks == t).sum()), "agreement": rate(tasks == t)}
+                         for t in sorted(set(tasks))}}
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    """Train and evaluate the reward model; returns (and writes) its metrics."""
+    import torch
+
+    from pipelines.datasets.scenes import staged_output, write_json
+    from pipelines.models.captioner import Renamer
+    from pipelines.models.demo_clips import (
+        FrameCache,
+        code_hash,
+        headline_metrics,
+        load_demo_episodes,
+        renamable_classes,
+        reward_examples,
+        schedule_fields,
+        sidecar_hash,
+        split_by_task,
+    )
+    from pipelines.models.reward import RewardModel, apply_lora, build_tokenizer
+    from pipelines.models.training import (
+        EpochSampler,
+        LearningCurve,
+        NonFiniteLossError,
+        TrainConfig,
+        Trainer,
+        fingerprint,
+        trainable_summary,
+    )
+
+    cfg = with_group(cfg, "reward")
+    rc = cfg.reward
+    mcfg = model_config(cfg)
+    tc = TrainConfig.from_dict(OmegaConf.to_container(rc.train, resolve=True)) if rc.train.max_steps else None
+    lc = OmegaConf.to_container(rc.lora, resolve=True)
+    ltc = TrainConfig.from_dict(lc["train"]) if lc["enabled"] else None
+    if tc is None and ltc is None:
+        raise ValueError("reward: nothing to train (train.max_steps is 0 and lora.enabled is false)")
+    threads = (tc or ltc).threads
+    if threads:
+        torch.set_num_threads(int(threads))
+
+    # -- data
+    t0 = time.perf_counter()
+    demos = _abs(rc.demos_dir)
+    episodes = load_demo_episodes(demos, rc.camera, None, rc.repo_id, keep="boundaries")
+    train_eps, test_eps = split_by_task(episodes, int(rc.test_per_task))
+    sets: dict[str, list] = {"train": train_eps, "test_id": test_eps}
+    held = _abs(rc.heldout_dir) if rc.get("heldout_dir") else None
+    if held is not None and (held / "meta" / "info.json").exists():
+        for ep in load_demo_episodes(held, rc.camera, None, rc.repo_id, keep="boundaries"):
+            sets.setdefault(f"test_{ep.level}", []).append(ep)
+    elif held is not None:
+        log.warning("reward: %s does not exist: no out-of-distribution evaluation (run the demos_heldout stage)", held)
+    train_ex = reward_examples(train_eps, extended=bool(rc.extended))
+    evals = {name: reward_examples(eps) for name, eps in sets.items() if name != "train"}
+    log.info("reward: %s episodes, %d training pairs, eval pairs %s, loaded in %.1f s",
+             {k: len(v) for k, v in sets.items()}, len(train_ex), {k: len(v) for k, v in evals.items()},
+             time.perf_counter() - t0)
+
+    # -- model
+    mcfg = model_config(cfg, train_eps)  # object tags named from the training episodes
+    corpus = sorted({t for ep in train_eps for s in ep.sub_instructions for t in (s["positive"], s["negative"])})
+    tok = build_tokenizer(mcfg, corpus + [t for names in mcfg.tags.values() for t in names])
+    torch.manual_seed(int(cfg.seed))
+    model = RewardModel(mcfg, tok, root=ROOT)
+    prepare = model.base.vision_model.features if model.caches_features else (lambda x: x)
+    cache = FrameCache(sets, prepare, int(rc.eval_batch_size), half=model.caches_features)
+    foreign = float(rc.get("foreign_negatives", 0.0))
+    rename_p = float(rc.get("rename_objects", 0.0))
+    renamers = {h: Renamer(mcfg.tags[h], renamable_classes(_abs(mcfg.vision_source), h, train_eps))
+                for h in mcfg.tags} if rename_p > 0 else {}
+    eval_n = rc.get("eval_pairs")
+    eval_id = evals.get("test_id", [])[: int(eval_n)] if eval_n else evals.get("test_id", [])
+
+    def make_batch_fn(config: TrainConfig):
+        def batch_fn(step: int, rank: int, world: int):
+            idx = EpochSampler(len(train_ex), config.batch_size, config.seed).indices(step, rank, world)
+            exs = [train_ex[i] for i in idx]
+            pv = torch.stack([cache.get("train", ex.episode, ex.frame) for ex in exs])
+            if not model.caches_features:
+                pv = model.pixel_values(pv)
+            pos, neg, holds = [ex.positive for ex in exs], [ex.negative for ex in exs], [ex.holds for ex in exs]
+            # foreign assertions: a sub-goal of another episode does not hold here (its objects are not there)
+            rng = np.random.default_rng([config.seed, step, rank, 11])
+            for j in np.nonzero(rng.random(len(exs)) < foreign)[0]:
+                other = train_ex[int(rng.integers(len(train_ex)))]
+                if other.episode != exs[j].episode:
+                    pos[j], neg[j], holds[j] = other.positive, other.negative, False
+            batch: dict[str, Any] = {}
+            if renamers and rng.random() < rename_p:  # counterfactual object names (assertions and tags alike)
+                batch["renaming"] = {}
+                for head, r in renamers.items():
+                    perm = r.permutation(rng)
+                    pos, neg = [r.apply(t, perm)[0] for t in pos], [r.apply(t, perm)[0] for t in neg]
+                    batch["renaming"][head] = r.apply("", perm)[1]
+            return {**batch, "pixel_values": pv, "positive": pos, "negative": neg, "holds": torch.tensor(holds)}
+        return batch_fn
+
+    def eval_fn(m, step):
+        if not eval_id:
+            return {}
+        res = agreement(m, cache, "test_id", test_eps, eval_id, int(rc.eval_batch_size))
+        return {"test_id_agreement": res.get("agreement") or 0.0}
+
+    def loss_fn(m, batch):
+        return m.loss(batch)
+
+    base_fp = {"model": mcfg.to_dict(), "seed": int(cfg.seed), "data": sidecar_hash(demos), "foreign": foreign,
+               "rename": rename_p,
+               "code": code_hash(*code_modules()), "extended": bool(rc.extended),
+               "test_per_task": int(rc.test_per_task)}
+    ckpt = _abs(rc.checkpoint_dir)
+    curve = LearningCurve()
+    phases: dict[str, Any] = {}
+    steps_done = 0
+    trainer = None
+    if tc is not None:
+        fp = fingerprint({**base_fp, "train": schedule_fields(tc)})
+        trainer = Trainer("reward", model, tc, loss_fn, make_batch_fn(tc), eval_fn=eval_fn,
+                          checkpoint_dir=ckpt / "base", phase="base", fingerprint=fp)
+        res = trainer.fit()
+        if not res.ok:
+            raise NonFiniteLossError(res.message)
+        model = trainer.unwrapped
+        curve.extend(res.curve)
+        steps_done = res.step
+        phases["base"] = _phase_summary(res, tc, trainer.world, model)
+    if ltc is not None:
+        apply_lora(model, int(lc["r"]), int(lc["alpha"]), float(lc["dropout"]), tuple(lc["target_modules"]),
+                   tuple(lc["train_modules"]))
+        fp = fingerprint({**base_fp, "base_steps": steps_done,
+                          "base_train": schedule_fields(tc) if tc else None,
+                          "lora": {k: v for k, v in lc.items() if k != "train"},
+                          "train": schedule_fields(ltc)})
+        trainer = Trainer("reward", model, ltc, loss_fn, make_batch_fn(ltc), eval_fn=eval_fn,
+                          checkpoint_dir=ckpt / "lora", phase="lora", step_offset=steps_done, fingerprint=fp)
+        res = trainer.fit()
+        if not res.ok:
+            raise NonFiniteLossError(res.message)
+        model = trainer.unwrapped
+        curve.extend(res.curve)
+        phases["lora"] = _phase_summary(res, ltc, trainer.world, model)
+    if trainer is not None and not trainer.is_main:
+        return {}
+
+    # -- evaluation
+    model.eval()
+    bs = int(rc.eval_batch_size)
+    metrics: dict[str, Any] = {
+        "profile": cfg.get("profile", "default"),
+        "train": {"phases": phases, "minutes": round(sum(p["minutes"] for p in phases.values()), 2),
+                  "episodes": len(train_eps), "pairs": len(train_ex), "vocabulary": len(tok),
+                  **trainable_summary(model)},
+        "train_agreement": agreement(model, cache, "train", train_eps, reward_examples(train_eps), bs).get("agreement"),
+    }
+    t1 = time.perf_counter()
+    for name, exs in evals.items():
+        if not exs:
+            continue
+        metrics[name] = agreement(model, cache, name, sets[name], exs, bs)
+        metrics[name]["extended"] = agreement(model, cache, name, sets[name],
+                                              reward_examples(sets[name], extended=True), bs).get("agreement")
+    metrics["latency_ms_per_pair"] = _latency(model, cache, evals.get("test_id", []))
+    metrics["eval_seconds"] = round(time.perf_counter() - t1, 1)
+    if metrics.get("test_id", {}).get("pairs"):
+        metrics["test_id_agreement"] = metrics["test_id"]["agreement"]
+        ood = [metrics[k]["agreement"] for k in metrics if k.startswith("test_L") and metrics[k].get("agreement")]
+        if ood:
+            metrics["test_ood_agreement"] = round(float(np.mean(ood)), 4)
+        metrics["target_agreement"] = float(rc.target_agreement)
+        metrics["target_reached"] = bool((metrics["test_id_agreement"] or 0) >= float(rc.target_agreement))
+    with staged_output(_abs(rc.out_dir)) as tmp:
+        model.save_pretrained(tmp)
+        write_json(tmp / "metrics.json", metrics)
+        (tmp / "README.md").write_text(readme(rc, metrics))
+    write_json(_abs(rc.metrics), headline_metrics(metrics))
+    curve.save(_abs(str(rc.curve) + ".csv"), _abs(str(rc.curve) + ".json"))
+    curve.save_split(_abs(str(rc.curve)))  # <curve>_train.csv / <curve>_eval.csv for dvc plots
+    curve.plot(_abs(rc.figure), "reward (CLIP-style dual encoder): loss and held-out agreement with ground truth",
+               metrics=["test_id_agreement", "pair_acc"])
+    log.info("reward: held-out agreement %s (ood %s)", metrics.get("test_id_agreement"),
+             metrics.get("test_ood_agreement"))
+    return metrics
+
+
+def _latency(model, cache, examples: Sequence, n: int = 20) -> float | None:
+    """Milliseconds per single-pair reward from the image (tower included)."""
+    import torch
+
+    if not examples:
+        return None
+    x = torch.rand(1, 3, *model.config.image_size)
+    ex = examples[0]
+    with torch.no_grad():
+        model.judge(x, [ex.positive], [ex.negative])
+        t = time.perf_counter()
+        for _ in range(n):
+            model.judge(x, [ex.positive], [ex.negative])
+    return round((time.perf_counter() - t) / n * 1000, 2)
+
+
+def readme(rc: DictConfig, metrics: dict[str, Any]) -> str:
+    """The README of the model folder: what it is, how to load it, its headline figures."""
+    rows = "\n".join(f"| {k} | {v['pairs']} | {v['agreement']:.3f} | {v['after_agreement']:.3f} | "
+                     f"{v['before_agreement']:.3f} |"
+                     for k, v in metrics.items() if k.startswith("test_") and isinstance(v, dict) and v.get("pairs"))
+    return f"""# {rc.out_dir}: MultiReAct reward (CLIP-style dual encoder)
+
+Written by `python -m pipelines.train_reward` (stage `train_reward`), profile `{metrics['profile']}`, from
+`{rc.demos_dir}`: {metrics['train']['episodes']} training episodes, {metrics['train']['pairs']} (frame, assertion)
+pairs, {metrics['train']['minutes']} training minutes. Files: `config.json`, `tokenizer/`, `model.safetensors`
+(every non-LoRA weight, the frozen tower's included), `adapter/` when LoRA is on, `metrics.json`.
+
+```python
+from pipelines.models.reward import subgoal_reward
+r = subgoal_reward(image, positive, negative, n_subgoals, model="{rc.out_dir}")   # 1/N or 0
+```
+
+Agreement of the reward's decision (positive >= negative) with the ground truth on the frame before and
+the frame after each held-out sub-goal:
+
+| set | pairs | agreement | after (holds) | before (does not) |
+|---|---|---|---|---|
+{rows}
+
+Target (issue 5): agreement >= {rc.target_agreement} (reached: {metrics.get('target_reached')}).
+"""
+
+
+def code_modules() -> list:
+    """The modules whose source decides what this stage trains (in its checkpoint fingerprints)."""
+    import pipelines.models.demo_clips as demo_clips_mod
+    import pipelines.models.reward as model_mod
+    import pipelines.models.training as training_mod
+    import pipelines.models.vision as vision_mod
+
+    return [model_mod, demo_clips_mod, training_mod, vision_mod]
+
+
+def _phase_summary(res, tc, world: int, model) -> dict[str, Any]:
+    from pipelines.models.training import trainable_summary
+
+    return {"steps": res.step, "stopped_by": res.stopped_by, "minutes": round(res.elapsed_s / 60, 2),
+            "samples_per_s": round(res.step * tc.batch_size * world / max(res.elapsed_s, 1e-9), 2),
+            "processes": world, **trainable_summary(model)}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return stage_main(run, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

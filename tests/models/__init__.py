@@ -1,0 +1,1 @@
+"""Tests of pipelines.models (training loop, vision tower, tokenizer, GCMP) and their stages."""

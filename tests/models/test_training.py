@@ -1,0 +1,194 @@
+"""The shared training loop: resumption, NaN stop, budgets, curves, and a 2-process accelerate run."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from pipelines.models.training import EpochSampler, LearningCurve, TrainConfig, Trainer
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _model(seed: int = 0) -> torch.nn.Module:
+    torch.manual_seed(seed)
+    # dropout makes the run depend on the RNG stream, which a resumption must restore
+    return torch.nn.Sequential(torch.nn.Linear(4, 16), torch.nn.ReLU(), torch.nn.Dropout(0.2), torch.nn.Linear(16, 1))
+
+
+XS = torch.randn(64, 4, generator=torch.Generator().manual_seed(1))
+YS = XS.sum(1, keepdim=True)
+
+
+def _batch_fn(step, rank, world):
+    idx = EpochSampler(len(XS), 8, seed=3).indices(step, rank, world)
+    return XS[idx], YS[idx]
+
+
+def _loss_fn(m, b):
+    return torch.nn.functional.mse_loss(m(b[0]), b[1]), {"abs_err": 0.0}
+
+
+def _config(**kw) -> TrainConfig:
+    base = dict(max_steps=20, lr=0.01, warmup_steps=3, checkpoint_every=5, log_every=2, progress=False,
+                threads=None, seed=0)
+    return TrainConfig(**{**base, **kw})
+
+
+def _weights(m: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in m.state_dict().items()}
+
+
+class _Killed(Exception):
+    pass
+
+
+def test_resume_after_kill_reproduces_uninterrupted_run(tmp_path):
+    ref = Trainer("ref", _model(), _config(), _loss_fn, _batch_fn, checkpoint_dir=tmp_path / "ref", fingerprint="x")
+    res_ref = ref.fit()
+    assert res_ref.stopped_by == "max_steps" and res_ref.step == 20
+
+    def dying_batch_fn(step, rank, world):
+        if step == 12:
+            raise _Killed  # the process dies between checkpoints 10 and 15
+        return _batch_fn(step, rank, world)
+
+    first = Trainer("run", _model(), _config(), _loss_fn, dying_batch_fn, checkpoint_dir=tmp_path / "run",
+                    fingerprint="x")
+    with pytest.raises(_Killed):
+        first.fit()
+    assert [p.name for p in first.checkpoints()][-1] == "step_0000010"
+    ckpt = first.checkpoints()[-1]
+    assert {"model.safetensors", "optimizer.pt", "scheduler.pt", "rng_0.pt", "trainer_state.json"} <= \
+        {p.name for p in ckpt.iterdir()}
+    # a new process: fresh model with other initial weights, same checkpoint folder
+    second = Trainer("run", _model(seed=99), _config(), _loss_fn, _batch_fn, checkpoint_dir=tmp_path / "run",
+                     fingerprint="x")
+    res = second.fit()
+    assert res.step == 20 and res.stopped_by == "max_steps"
+    got, want = _weights(second.unwrapped), _weights(ref.unwrapped)
+    assert all(torch.equal(got[k], want[k]) for k in want)
+    assert [r["step"] for r in res.curve.rows if "loss" in r][:3] == [2, 4, 6]  # curve carried over
+    # a finished run is not trained again
+    third = Trainer("run", _model(seed=5), _config(), _loss_fn, _batch_fn, checkpoint_dir=tmp_path / "run",
+                    fingerprint="x")
+    assert third.fit().stopped_by == "finished"
+    assert all(torch.equal(_weights(third.unwrapped)[k], want[k]) for k in want)
+
+
+def test_checkpoint_of_another_config_is_not_resumed(tmp_path):
+    Trainer("a", _model(), _config(max_steps=10), _loss_fn, _batch_fn, checkpoint_dir=tmp_path, fingerprint="a").fit()
+    t = Trainer("b", _model(), _config(max_steps=10), _loss_fn, _batch_fn, checkpoint_dir=tmp_path, fingerprint="b")
+    assert t.try_resume() is None and t.step == 0
+
+
+def test_nan_loss_stops_with_a_message_naming_the_step(tmp_path):
+    def loss_fn(m, b):
+        loss = torch.nn.functional.mse_loss(m(b[0]), b[1])
+        return loss * float("nan") if t.step == 6 else loss
+
+    t = Trainer("nanny", _model(), _config(), loss_fn, _batch_fn, checkpoint_dir=tmp_path, fingerprint="n")
+    res = t.fit()
+    assert res.stopped_by == "non_finite_loss" and not res.ok
+    assert "step 7" in res.message and "nanny" in res.message and "step_0000005" in res.message
+    assert res.step == 6
+    assert all(torch.isfinite(p).all() for p in t.unwrapped.parameters())  # the bad step was not applied
+
+
+def test_wall_clock_budget_stops_early(tmp_path):
+    import time
+
+    def slow_batches(step, rank, world):
+        time.sleep(0.02)
+        return _batch_fn(step, rank, world)
+
+    res = Trainer("slow", _model(), _config(max_steps=10_000, max_minutes=0.3 / 60), _loss_fn, slow_batches,
+                  checkpoint_dir=tmp_path, fingerprint="s").fit()
+    assert res.stopped_by == "max_minutes" and 3 <= res.step < 100
+    assert "max_minutes" in res.message
+
+
+def test_learning_curve_files_and_figure(tmp_path):
+    evals = []
+
+    def eval_fn(m, step):
+        evals.append(step)
+        return {"val_metric": float(step)}
+
+    res = Trainer("curve", _model(), _config(max_steps=10, eval_every=5), _loss_fn, _batch_fn, eval_fn=eval_fn,
+                  checkpoint_dir=None).fit()
+    assert evals == [5, 10]
+    res.curve.save(tmp_path / "c.csv", tmp_path / "c.json")
+    png = res.curve.plot(tmp_path / "figs" / "m_learning_curve.png", "m")
+    assert png.stat().st_size > 1000
+    rows = json.loads((tmp_path / "c.json").read_text())
+    assert [r["val_metric"] for r in rows if "val_metric" in r] == [5.0, 10.0]
+    assert (tmp_path / "c.csv").read_text().splitlines()[0].startswith("step,phase")
+    assert LearningCurve.load_json(tmp_path / "c.json").rows == rows
+
+
+def test_epoch_sampler_covers_every_example_once_per_epoch_across_processes():
+    s = EpochSampler(12, 3, seed=0)
+    seen = np.concatenate([s.indices(step, rank, 2) for step in range(2) for rank in range(2)])
+    assert sorted(seen.tolist()) == list(range(12))
+    assert not np.array_equal(s.indices(4), EpochSampler(12, 3, seed=1).indices(4))
+
+
+def test_config_validation_names_the_field():
+    with pytest.raises(ValueError, match="unknown training keys"):
+        TrainConfig.from_dict({"max_step": 3})
+    with pytest.raises(ValueError, match="schedule"):
+        TrainConfig(schedule="exp")
+
+
+SCRIPT = textwrap.dedent('''
+    import json, sys, torch
+    from pipelines.models.training import EpochSampler, TrainConfig, Trainer
+    out = sys.argv[1]
+    torch.manual_seed(0)
+    model = torch.nn.Sequential(torch.nn.Linear(4, 8), torch.nn.ReLU(), torch.nn.Linear(8, 1))
+    xs = torch.randn(64, 4, generator=torch.Generator().manual_seed(1)); ys = xs.sum(1, keepdim=True)
+    def batch_fn(step, rank, world):
+        idx = EpochSampler(64, 4, seed=0).indices(step, rank, world)
+        return xs[idx], ys[idx]
+    def loss_fn(m, b):
+        return torch.nn.functional.mse_loss(m(b[0]), b[1])
+    cfg = TrainConfig(max_steps=6, lr=0.01, warmup_steps=0, checkpoint_every=3, progress=False, threads=1)
+    t = Trainer("ddp", model, cfg, loss_fn, batch_fn, checkpoint_dir=out + "/ckpt", fingerprint="d")
+    res = t.fit()
+    w = torch.cat([p.detach().flatten() for p in t.unwrapped.parameters()])
+    json.dump({"rank": t.rank, "world": t.world, "step": res.step, "stopped_by": res.stopped_by,
+               "weights": w.tolist()}, open(f"{out}/rank{t.rank}.json", "w"))
+''')
+
+
+def test_accelerate_launch_two_cpu_processes(tmp_path):
+    """Two CPU processes (gloo) train one model in step.
+
+    accelerate 1.16's ``--cpu --num_processes 2`` starts a single process unless MPI is set up
+    (``--mpirun_hostfile``); ``--multi_gpu --num_processes 2`` starts two through torchrun, and
+    the Trainer's Accelerator(cpu=True) (no CUDA here) joins them into one gloo group.
+    """
+    script = tmp_path / "train.py"
+    script.write_text(SCRIPT)
+    exe = Path(sys.executable).with_name("accelerate")
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1"}
+    launcher = ["--multi_gpu"]
+    proc = subprocess.run([str(exe), "launch", "--num_processes", "2", "--num_machines", "1", *launcher,
+                           "--main_process_port", "29517",
+                           "--mixed_precision", "no", "--dynamo_backend", "no", str(script), str(tmp_path)],
+                          capture_output=True, text=True, env=env, timeout=300, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r0, r1 = (json.loads((tmp_path / f"rank{k}.json").read_text()) for k in (0, 1))
+    assert r0["world"] == r1["world"] == 2 and r0["step"] == r1["step"] == 6
+    assert r0["weights"] == r1["weights"]  # gradients were averaged: both processes hold the same model
+    ckpt = tmp_path / "ckpt" / "step_0000006"
+    assert (ckpt / "rng_0.pt").exists() and (ckpt / "rng_1.pt").exists()
