@@ -121,7 +121,11 @@ stages:
     cmd: python -m pipelines.train_gcmp --params params.yaml
     deps:
       - pipelines/train_gcmp.py
-      - pipelines/models
+      - pipelines/models/__init__.py
+      - pipelines/models/gcmp.py
+      - pipelines/models/tokenizer.py
+      - pipelines/models/training.py
+      - pipelines/models/vision.py
       - pipelines/perception
       - pipelines/datasets/refexp.py
       - pipelines/datasets/scenes.py
@@ -152,7 +156,12 @@ stages:
     cmd: python -m pipelines.train_captioner --params params.yaml
     deps:
       - pipelines/train_captioner.py
-      - pipelines/models
+      - pipelines/models/__init__.py
+      - pipelines/models/captioner.py
+      - pipelines/models/reward.py
+      - pipelines/models/demo_clips.py
+      - pipelines/models/training.py
+      - pipelines/models/vision.py
       - pipelines/datasets/demos.py
       - models/vision
       - data/demos
@@ -181,7 +190,12 @@ stages:
     cmd: python -m pipelines.train_reward --params params.yaml
     deps:
       - pipelines/train_reward.py
-      - pipelines/models
+      - pipelines/models/__init__.py
+      - pipelines/models/captioner.py
+      - pipelines/models/reward.py
+      - pipelines/models/demo_clips.py
+      - pipelines/models/training.py
+      - pipelines/models/vision.py
       - pipelines/datasets/demos.py
       - models/vision
       - data/demos

@@ -146,7 +146,7 @@ scenes:
     train:
       split: train
       level: L1
-      scenes: 600
+      scenes: 4000
       seed_start: 0
     val:
       split: val
@@ -199,7 +199,7 @@ demos:
   out_dir: data/demos
   metrics: reports/data/demos.json
   repo_id: local/vima_demos
-  episodes: 8
+  episodes: 32
   tasks: all
   levels: first
   seed_start: 20000
@@ -316,8 +316,8 @@ gcmp:
     kinds:
     - name
     train:
-      max_steps: 500
-      max_minutes: 5.0
+      max_steps: 1200
+      max_minutes: 9.5
       batch_size: 32
       lr: 0.0015
       weight_decay: 0.01
@@ -343,7 +343,7 @@ gcmp:
     modules_lr_scale: 0.5
     train:
       max_steps: 1000
-      max_minutes: 12.0
+      max_minutes: 8.0
       batch_size: 32
       lr: 0.002
       weight_decay: 0.01
@@ -387,7 +387,7 @@ captioner:
   checkpoint_dir: .checkpoints/captioner
   curve: reports/curves/captioner_learning_curve
   figure: reports/figures/captioner_learning_curve.png
-  test_per_task: 2
+  test_per_task: 4
   clips: true
   eval_batch_size: 32
   eval_episodes: null
@@ -486,7 +486,7 @@ reward:
   checkpoint_dir: .checkpoints/reward
   curve: reports/curves/reward_learning_curve
   figure: reports/figures/reward_learning_curve.png
-  test_per_task: 2
+  test_per_task: 4
   extended: true
   foreign_negatives: 0.25
   rename_objects: 0.5

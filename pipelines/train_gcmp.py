@@ -440,7 +440,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
     cfg = with_group(cfg, "gcmp")
     gc = cfg.gcmp
-    torch.set_num_threads(int(gc.threads))
+    if gc.get("threads"):
+        torch.set_num_threads(int(gc.threads))
     t_start = time.perf_counter()
     refexp_dir = _abs(gc.refexp_dir)
     train = RefexpRows.load(refexp_dir, "train", gc.get("train_limit"))

@@ -66,3 +66,25 @@ def test_cli_reports_bad_override_with_exit_code_2():
                        capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert r.returncode == 2
     assert "unknown task 'nope'" in r.stderr
+
+
+@pytest.mark.parametrize("experiment", ["default", "paper", "smoke"])
+def test_model_configs_of_every_experiment_validate(experiment):
+    """Each experiment's model sections build their dataclass configs (no weights are loaded)."""
+    from omegaconf import OmegaConf
+
+    from pipelines import train_captioner, train_gcmp, train_reward
+    from pipelines.models.training import TrainConfig
+
+    cfg = compose([] if experiment == "default" else [f"experiment={experiment}"])
+    gm = train_gcmp.model_config(cfg)
+    assert gm.answer_format == ("text" if experiment == "paper" else "location")
+    assert train_captioner.model_config(cfg).frames == 6
+    assert train_reward.model_config(cfg).image_size == (128, 256)
+    phases = [cfg.pretrain_vision.train, cfg.gcmp.simple.train, cfg.gcmp.adapt.train, cfg.captioner.train,
+              cfg.captioner.lora.train, cfg.reward.train, cfg.reward.lora.train]
+    built = [TrainConfig.from_dict(OmegaConf.to_container(tc, resolve=True)) for tc in phases
+             if tc.max_steps != 0]  # max_steps 0 skips a phase (the paper profile's base phases)
+    assert len(built) >= 4
+    if experiment == "smoke":
+        assert all(t.max_steps <= 10 for t in built)

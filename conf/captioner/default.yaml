@@ -17,7 +17,7 @@ metrics: reports/metrics/captioner.json       # headline figures for DVC (a copy
 checkpoint_dir: .checkpoints/captioner  # base/ and lora/ periodic checkpoints; a killed run resumes from the newest
 curve: reports/curves/captioner_learning_curve   # learning curve as <curve>.csv and <curve>.json
 figure: reports/figures/captioner_learning_curve.png
-test_per_task: 2                        # last N episodes (by seed) of every task held out for evaluation
+test_per_task: 4                        # last N episodes (by seed) of every task held out for evaluation
 clips: true                             # also train on every contiguous run of sub-goals of an episode
 eval_batch_size: 32                     # videos per generate() call
 eval_episodes: null                     # held-out episodes decoded at curve points (null = all; the final eval uses all)

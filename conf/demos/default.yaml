@@ -1,12 +1,13 @@
 # Stage `demos`: oracle demonstration episodes of every task of the suite, recorded during the
 # motions, labelled with sub-instructions and assertions, written as one LeRobot v3 dataset.
-# Default sizes: 17 tasks x 8 episodes = 136 episodes, ~7000 frames: ~2 minutes on 2 cores, ~8.5 MB.
+# Default sizes: 17 tasks x 32 episodes = 544 episodes, ~28000 frames (the captioner and the reward train on
+# 28 per task and test on 4; at 8 per task they memorised the training episodes).
 # Paper profile: episodes: 100 and levels: all (42 task-level pairs = 4200 episodes: ~1 hour on 2
 # cores, ~260 MB).
 out_dir: data/demos       # the stage's out: lerobot/ (the dataset), mcap/, README.md (written aside, moved)
 metrics: reports/data/demos.json  # episodes, frames, bytes, oracle success rate, per task
 repo_id: local/vima_demos # LeRobot repo id stored in the dataset (publish pushes under --repo-id)
-episodes: 8               # successful (kept) episodes per (task, level)
+episodes: 32              # successful (kept) episodes per (task, level)
 tasks: all                # "all" or a list of task names
 levels: first             # first (each task at its first level: L1, or L4 for L4-only tasks) | all | [L1, ...]
 seed_start: 20000         # dataset seeds stay below 100000 (evaluation uses 100000+)

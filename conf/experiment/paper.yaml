@@ -13,3 +13,43 @@ scenes:
 demos:
   episodes: 100   # per (task, level)
   levels: all     # 42 task-level pairs = 4200 episodes, ~1 h on 2 cores, ~260 MB
+# Models: the published backbones by hub id (or a local copy: any of these may be a path), frozen,
+# only projectors / LoRA trained. Needs the weights on disk or network access, and a GPU; not run here.
+pretrain_vision:
+  train: {max_steps: 1, max_minutes: 0.1}   # unused by the models below (they bring their own towers)
+gcmp:
+  cache_features: false              # EVA-CLIP features of 20000 images would not fit in host memory
+  threads: null
+  model:
+    vision_source: "hf:Salesforce/blip2-flan-t5-xl"   # its vision_model is EVA-CLIP ViT-g/14, as in RoboMP²
+    save_vision: false
+    lm_source: google/flan-t5-xl
+    tokenizer: google/flan-t5-xl
+    answer_format: text              # the published "[x1, y1, x2, y2]" answers
+    tag_heads: []                    # our tower's dense heads do not exist on a published tower
+    lm: {}
+  simple:
+    enabled: false                   # the published LM is not retrained: LoRA adaptation only
+  adapt:
+    lora_lr_scale: 1.0               # LoRA at 1e-4
+    modules_lr_scale: 0.3            # projector at 3e-5
+    train: {max_steps: 20000, max_minutes: null, batch_size: 16, lr: 1.0e-4, threads: null}
+captioner:
+  model:
+    git_source: microsoft/git-base-vatex
+    vision_source: git
+    tokenizer: microsoft/git-base-vatex
+    frames: 6
+  train: {max_steps: 0}              # no base phase: the checkpoint is frozen
+  lora:
+    train: {max_steps: 3000, max_minutes: null, batch_size: 16, lr: 1.0e-4, threads: null}
+reward:
+  model:
+    clip_source: openai/clip-vit-base-patch32
+    vision_source: clip
+    tokenizer: openai/clip-vit-base-patch32
+    max_text_tokens: 77
+  train: {max_steps: 0}
+  lora:
+    enabled: true
+    train: {max_steps: 3000, max_minutes: null, batch_size: 64, lr: 1.0e-4, threads: null}

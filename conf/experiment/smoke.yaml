@@ -1,11 +1,33 @@
 # @package _global_
-# Tiny budgets for a minutes-long end-to-end check.
+# Tiny budgets for a minutes-long end-to-end check of the whole DAG (every stage runs, numbers are
+# meaningless): python -m pipelines.config experiment=smoke > params.yaml && dvc repro
 eval:
   episodes: 1
 scenes:
   parts:
-    train: {scenes: 20}
-    val: {scenes: 5}
-    test_id: {scenes: 5}
+    train: {scenes: 40}
+    val: {scenes: 8}
+    test_id: {scenes: 8}
     test_l2: {scenes: 5}
     test_l3: {scenes: 5}
+demos:
+  episodes: 2
+  mcap_per_task: 0
+pretrain_vision:
+  train: {max_steps: 10, eval_every: 5, checkpoint_every: 5}
+gcmp:
+  simple:
+    train: {max_steps: 10, eval_every: 5, checkpoint_every: 5}
+  adapt:
+    train: {max_steps: 10, eval_every: 5, checkpoint_every: 5}
+  eval: {limit: 20, latency_queries: 3, val_queries: 20}
+captioner:
+  test_per_task: 1
+  train: {max_steps: 10, eval_every: 5, checkpoint_every: 5}
+  lora:
+    train: {max_steps: 5, eval_every: 5, checkpoint_every: 5}
+reward:
+  test_per_task: 1
+  train: {max_steps: 10, eval_every: 5, checkpoint_every: 5}
+  lora:
+    train: {max_steps: 5, eval_every: 5, checkpoint_every: 5}

@@ -17,7 +17,7 @@ metrics: reports/metrics/reward.json       # headline figures for DVC (a copy of
 checkpoint_dir: .checkpoints/reward     # base/ (and lora/) periodic checkpoints; a killed run resumes from the newest
 curve: reports/curves/reward_learning_curve     # learning curve as <curve>.csv and <curve>.json
 figure: reports/figures/reward_learning_curve.png
-test_per_task: 2                        # last N episodes (by seed) of every task held out (same split as the captioner)
+test_per_task: 4                        # last N episodes (by seed) of every task held out (same split as the captioner)
 extended: true                          # also train on later / earlier boundaries whose truth follows from the labels
 foreign_negatives: 0.25                 # share of training frames paired with another episode's assertion (holds: no)
 rename_objects: 0.5                     # share of training batches whose texture / (non-base) shape names are permuted

@@ -1,5 +1,6 @@
 # Stage `scenes` (pipelines/scenes.py): rendered scenes + ground truth for refexp and vision pretraining.
-# Default profile: 900 scenes in ~20-30 s on one core, 7.3 MB. Paper profile (conf/experiment/paper.yaml):
+# Default profile: 4300 scenes (4000 train: at 600, GCMP memorised its 1,180 by-name rows) in ~2 min on one
+# core, ~34 MB. Paper profile (conf/experiment/paper.yaml):
 # train 20000, val 1000, test 2000 L1 + 1000 L2 + 1000 L3 = 25000 scenes (~12 min on one core, ~200 MB).
 out_dir: data/scenes                 # the stage's out (rewritten completely, written aside then moved)
 metrics: reports/data/scenes.json    # headline counts for `dvc metrics show`
@@ -18,7 +19,7 @@ sampler:                             # pipelines.datasets.scenes.SceneSampler
 # ranges of one level never overlap). Test = in-distribution (L1, new seeds) + held out (L2's
 # swapped texture pools, L3's novel shapes and textures).
 parts:
-  train:   {split: train, level: L1, scenes: 600, seed_start: 0}
+  train:   {split: train, level: L1, scenes: 4000, seed_start: 0}
   val:     {split: val, level: L1, scenes: 60, seed_start: 20000}
   test_id: {split: test, level: L1, scenes: 120, seed_start: 40000}
   test_l2: {split: test, level: L2, scenes: 60, seed_start: 60000}

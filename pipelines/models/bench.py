@@ -136,13 +136,28 @@ def bench_gcmp(steps: int = 5, queries: int = 20) -> dict[str, Any]:
     if trained:  # latency of the real model (its answers have their real lengths)
         model = GCMP.from_pretrained(ROOT / cfg.gcmp.out_dir, root=ROOT)
     model.eval()
-    img = torch.rand(1, 3, *model.config.image_size)
-    q = ["the red swirl block"]
+    img, q, source = torch.rand(1, 3, *model.config.image_size), ["the red swirl block"], "random image"
+    refexp = ROOT / cfg.gcmp.refexp_dir
+    if trained and (refexp / "data").is_dir():  # a real scene and reference: answers of their real length
+        from pipelines.models.vision import images_to_tensor
+        from pipelines.train_gcmp import RefexpRows
+
+        rows = RefexpRows.load(refexp, "test_simple_id", 1)
+        img, q, source = images_to_tensor(rows.images[0]), rows.queries[:1], f"test_simple_id: {rows.queries[0]!r}"
+    out["latency_input"] = source
     with torch.no_grad():
         cold = _timed(lambda: model.predict(None, q, cells=model.encode_image(img)), queries, warmup=2)
         c = model.encode_image(img)
         warm = _timed(lambda: model.predict(None, q, cells=c), queries, warmup=1)
         tower = _timed(lambda: model.encode_image(img), queries, warmup=1)
+    threads = torch.get_num_threads()
+    if threads > 1:  # small-matrix decoding: one thread can beat two under a passive OpenMP wait policy
+        torch.set_num_threads(1)
+        with torch.no_grad():
+            one = _timed(lambda: model.predict(None, q, cells=model.encode_image(img)), queries, warmup=2)
+        torch.set_num_threads(threads)
+        out["infer_ms_per_query_1_thread"] = round(1000 * statistics.median(one), 2)
+    out["omp_wait_policy"] = os.environ.get("OMP_WAIT_POLICY")
     out["parameters"] = sum(p.numel() for p in model.parameters())
     out["infer_ms_per_query"] = round(1000 * statistics.median(cold), 2)
     out["infer_ms_per_query_cached_image"] = round(1000 * statistics.median(warm), 2)

@@ -78,6 +78,10 @@ def _demo_video(synthetic: bool = False) -> tuple[np.ndarray, str]:
 def _timed_steps(model, batch_fn, steps: int) -> float:
     """Samples per second of forward + backward + AdamW over ``steps`` steps (one warm-up step first)."""
     params = [p for p in model.parameters() if p.requires_grad]
+    if not params:  # a model loaded for inference is frozen: time the base phase (everything but the tower)
+        params = [p for n, p in model.named_parameters() if ".tower." not in n]
+        for p in params:
+            p.requires_grad_(True)
     opt = torch.optim.AdamW(params, lr=1e-4)
     model.train()
     n = 0
