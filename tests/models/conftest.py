@@ -33,12 +33,14 @@ def tiny_cfg(tmp: Path, overrides: list[str] = ()):
     pv, g = cfg.pretrain_vision, cfg.gcmp
     pv.scenes_dir, pv.out_dir, pv.checkpoint_dir = f"{tmp}/scenes", f"{tmp}/vision", f"{tmp}/ckpt/vision"
     pv.curve, pv.figure = f"{tmp}/curves/vision", f"{tmp}/figures/vision_learning_curve.png"
+    pv.metrics = f"{tmp}/metrics/vision.json"
     pv.model.update({"stem_channels": [8, 16], "dim": 32, "layers": 1, "heads": 2})
     pv.train.update({"max_steps": 2, "batch_size": 4, "eval_every": 0, "checkpoint_every": 0, "progress": False,
                      "threads": 1})
     g.refexp_dir, g.scenes_dir, g.out_dir, g.checkpoint_dir = f"{tmp}/refexp", f"{tmp}/scenes", f"{tmp}/gcmp", \
         f"{tmp}/ckpt/gcmp"
     g.curve, g.figure = f"{tmp}/curves/gcmp", f"{tmp}/figures/gcmp_learning_curve.png"
+    g.metrics = f"{tmp}/metrics/gcmp.json"
     g.threads = 1
     g.model.vision_source = f"{tmp}/vision"
     g.model.lm.update({"d_model": 32, "d_kv": 8, "d_ff": 64, "num_layers": 1, "num_decoder_layers": 1,
