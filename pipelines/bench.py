@@ -6,6 +6,7 @@ Commands:
     python -m pipelines.bench planning            # reports/bench/planning.json
     python -m pipelines.bench data                # reports/bench/data.json
     python -m pipelines.bench models --cores all  # reports/bench/models.json (vision, GCMP, captioner, reward)
+    OMP_WAIT_POLICY=ACTIVE python -m pipelines.bench models --cores all --out reports/bench/models_omp_active.json
 
 ``sim`` measures render frames/s per camera (RGB and segmentation), physics steps/s, and oracle
 episodes/s per task, all in one process pinned to one core (``--cores``, a comma list of CPU ids;
@@ -137,8 +138,8 @@ def bench_planning() -> dict:
     return out
 
 
-def _write(name: str, result: dict) -> Path:
-    path = ROOT / "reports" / "bench" / f"{name}.json"
+def _write(name: str, result: dict, out: str | None = None) -> Path:
+    path = Path(out) if out else ROOT / "reports" / "bench" / f"{name}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(result, indent=1) + "\n")
@@ -153,6 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=20, help="oracle episodes per task (sim)")
     ap.add_argument("--tasks", default="", help="comma list of tasks (sim; default all)")
     ap.add_argument("--cores", default="0", help="CPU ids to pin to, or 'all' (default: one core, 0)")
+    ap.add_argument("--out", default="", help="JSON path (default reports/bench/<what>.json)")
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error("--episodes must be >= 1")
@@ -180,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
 
         result = {"benchmark": "data", **meta, "refexp": bench_refexp(200),
                   "demos": bench_demos(max(10, args.episodes))}
-    path = _write(args.what, result)
+    path = _write(args.what, result, args.out or None)
     print(json.dumps(result, indent=1))
     print(f"wrote {path}", file=sys.stderr)
     return 0

@@ -55,7 +55,8 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from pipelines.config import CONF_DIR, ROOT, stage_main
+from pipelines.config import ROOT, stage_main
+from pipelines.pretrain_vision import with_group  # noqa: F401 - one definition; importers use train_gcmp.with_group too
 
 log = logging.getLogger("pipelines.train_gcmp")
 
@@ -67,14 +68,6 @@ COLUMNS = ["image", "scene_id", "ref_exp", "coordinates", "kind", "complexity", 
 def _abs(p: str | Path) -> Path:
     q = Path(p)
     return q if q.is_absolute() else ROOT / q
-
-
-def with_group(cfg: DictConfig, group: str, option: str = "default") -> DictConfig:
-    """``cfg`` with ``conf/<group>/<option>.yaml`` added when the root defaults do not list the group yet."""
-    if group in cfg:
-        return cfg
-    merged = OmegaConf.merge(cfg, {group: OmegaConf.load(CONF_DIR / group / f"{option}.yaml")})
-    return OmegaConf.create(OmegaConf.to_container(merged, resolve=True))
 
 
 # ------------------------------------------------------------------------------ data
