@@ -92,16 +92,18 @@ def validate(cfg: DictConfig) -> None:
         if not isinstance(ev.seed_start, int) or ev.seed_start < 0:
             raise ValueError(f"eval.seed_start must be a non-negative integer, got {ev.seed_start!r}")
         if "suite" in cfg:
-            from pipelines.tasks import load_suite, task_names
+            from pipelines.tasks import task_names
+            from pipelines.tasks.suite import suite_of
 
-            suite = load_suite(cfg.suite.name)
+            suite = suite_of(cfg)  # the composed suite config: overrides included, checked here
             names = task_names(cfg.suite.name)
             for t in _as_list(ev.tasks):
                 if t != "all" and t not in names:
                     raise ValueError(f"eval.tasks: unknown task {t!r}; valid tasks: {names}")
             for lv in _as_list(ev.levels):
                 if lv != "all" and lv not in suite.levels:
-                    raise ValueError(f"eval.levels: unknown level {lv!r}; valid levels: {suite.level_names()}")
+                    raise ValueError(f"eval.levels: unknown {suite.level_label} {lv!r} for suite {suite.name}; "
+                                     f"valid: {suite.level_names()}")
 
 
 def _as_list(x: Any) -> list:

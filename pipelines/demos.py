@@ -69,9 +69,10 @@ def _list(x) -> list:
 
 def selection(cfg: DictConfig) -> list[tuple[str, str]]:
     """The (task, level) pairs to record, task-major in the suite's order."""
-    from pipelines.tasks import load_suite, task_names
+    from pipelines.tasks import task_names
+    from pipelines.tasks.suite import suite_of
 
-    suite = load_suite(cfg.suite.name)
+    suite = suite_of(cfg)
     names = task_names(cfg.suite.name)
     d = cfg.demos
     tasks = names if d.tasks in (None, "all") else _list(d.tasks)
@@ -158,13 +159,15 @@ def _record_pairs(cfg: DictConfig, pairs: list[tuple[str, str]], wc, writer, out
     from pipelines.datasets import demos as ddemos
     from pipelines.datasets.mcap_log import write_episode_mcap
     from pipelines.tasks.env import TabletopEnv
+    from pipelines.tasks.suite import suite_of
 
     d = cfg.demos
+    suite = suite_of(cfg)
     per_task: dict[str, dict] = {}
     bar = tqdm(total=len(pairs) * d.episodes, desc="demos", unit="ep", file=sys.stderr,
                disable=bool(os.environ.get("PIPELINES_NO_PROGRESS")))
     for task, level in pairs:
-        env = TabletopEnv(cfg.suite.name, task, level, wc, segmentation=False, render_assets=False)
+        env = TabletopEnv(suite, task, level, wc, segmentation=False, render_assets=False)
         kept, tried, frames, subs, mcaps, failures = 0, 0, 0, 0, 0, {}
         try:
             for seed in range(d.seed_start, d.seed_start + d.episodes * d.max_attempts):

@@ -1,17 +1,22 @@
 """Stage `evaluate`: run an agent on every (task, level) of a suite for `eval.episodes` seeds.
 
-Writes one row per episode (architecture.md's schema) to
-``reports/eval/<agent>/episodes.parquet`` and ``reports/eval/<agent>/metrics.json`` shaped
-``{"suite": ..., "tasks": {task: {level: {"success_rate": x, "episodes": n}}}}``.
+The suite is the one the composed config describes (``suite=ravens``; overrides such as
+``suite.heldout_textures=[...]`` take effect). Writes one row per episode (architecture.md's
+schema) to ``reports/eval/<suite>/<agent>/episodes.parquet`` and
+``reports/eval/<suite>/<agent>/metrics.json`` shaped ``{"suite": ..., "success_rate": x,
+"mean_score": y, "tasks": {task: {level: {"success_rate", "mean_score", "episodes"}}}}``
+(``mean_score`` is the suite's partial credit in [0, 1]; vima's is 1 on success, else 0 or
+the task's partial credit).
 A crash inside one episode becomes that episode's failure (outcome ``execution_failure``,
 reason ``crash: ...``) and the run goes on.
 
 Sharding: any selection of tasks, levels and a seed range is a shard; with ``eval.shard=NAME``
-its rows go to ``reports/eval/<agent>/shards/NAME.parquet`` and ``eval.merge=true`` merges all
+its rows go to ``reports/eval/<suite>/<agent>/shards/NAME.parquet`` and ``eval.merge=true`` merges all
 shards into the two outputs above (so a Hydra launcher can spread one evaluation out).
 
 Commands:
     python -m pipelines.evaluate agent=oracle                      # the whole grid
+    python -m pipelines.evaluate suite=ravens agent=oracle eval.episodes=20
     python -m pipelines.evaluate eval.episodes=2 eval.tasks=[rotate] eval.levels=[L1,L3]
     python -m pipelines.evaluate eval.shard=a eval.seed_start=100000 eval.episodes=50
     python -m pipelines.evaluate eval.shard=b eval.seed_start=100050 eval.episodes=50
@@ -24,7 +29,7 @@ Example:
     >>> m = run(compose(["eval.episodes=1", "eval.tasks=[rotate]", "eval.levels=[L1]",
     ...                  f"eval.out_root={out}"]))
     >>> m["tasks"]["rotate"]["L1"]
-    {'success_rate': 1.0, 'episodes': 1}
+    {'success_rate': 1.0, 'mean_score': 1.0, 'episodes': 1}
 """
 
 from __future__ import annotations
@@ -53,9 +58,9 @@ COLUMNS = ["suite", "task", "level", "seed", "agent", "success", "score", "steps
 
 def selection(cfg: DictConfig) -> list[tuple[str, str, int]]:
     """The (task, level, seed) triples of this run, in a fixed order."""
-    from pipelines.tasks import load_suite
+    from pipelines.tasks.suite import suite_of
 
-    suite = load_suite(cfg.suite.name)
+    suite = suite_of(cfg)
     tasks = None if cfg.eval.tasks in (None, "all") else set(_list(cfg.eval.tasks))
     levels = None if cfg.eval.levels in (None, "all") else set(_list(cfg.eval.levels))
     seeds = range(int(cfg.eval.seed_start), int(cfg.eval.seed_start) + int(cfg.eval.episodes))
@@ -72,8 +77,10 @@ def run_episodes(cfg: DictConfig, triples: Sequence[tuple[str, str, int]], agent
     from pipelines.agents import make_agent
     from pipelines.datasets.mcap_log import McapRecorder, episode_log_path
     from pipelines.tasks.env import TabletopEnv
+    from pipelines.tasks.suite import suite_of
 
     agent = agent or make_agent(cfg.agent)
+    suite = suite_of(cfg)
     wcfg = world_config(cfg)
     envs: dict[tuple[str, str], TabletopEnv] = {}
     rows = []
@@ -89,14 +96,15 @@ def run_episodes(cfg: DictConfig, triples: Sequence[tuple[str, str, int]], agent
         try:
             key = (task, level)
             if key not in envs:
-                envs[key] = TabletopEnv(cfg.suite.name, task, level, wcfg,
+                envs[key] = TabletopEnv(suite, task, level, wcfg,
                                         segmentation=bool(cfg.eval.segmentation),
                                         render_assets=bool(cfg.eval.render_assets))
             env = envs[key]
             obs, info = env.reset(seed=seed)
             row["horizon"], row["prompt"] = env.episode.horizon, env.episode.text_prompt
             if cfg.eval.log_mcap:  # a Foxglove-readable rollout log per episode
-                rec = McapRecorder(episode_log_path(cfg.eval.out_root, agent.name, task, level, seed),
+                rec = McapRecorder(episode_log_path(Path(cfg.eval.out_root) / suite.name, agent.name, task,
+                                                    level, seed),
                                    agent=agent.name).attach(env, obs)
             res = agent.run_episode(env, obs, info)
             if rec is not None:
@@ -117,12 +125,17 @@ def run_episodes(cfg: DictConfig, triples: Sequence[tuple[str, str, int]], agent
 
 
 def metrics_from_rows(df: pd.DataFrame, suite: str, agent: str, profile: str = "default") -> dict:
-    """The metrics.json content: success rate and count per task and level."""
+    """The metrics.json content: success rate, mean partial-credit score and count per task and
+    level, and over the whole run."""
     tasks: dict[str, dict[str, dict]] = {}
     for (task, level), g in df.groupby(["task", "level"], sort=False):
         tasks.setdefault(task, {})[level] = {"success_rate": round(float(g["success"].mean()), 6),
+                                             "mean_score": round(float(g["score"].mean()), 6),
                                              "episodes": int(len(g))}
-    return {"suite": suite, "agent": agent, "profile": profile, "tasks": tasks}
+    return {"suite": suite, "agent": agent, "profile": profile,
+            "success_rate": round(float(df["success"].mean()), 6) if len(df) else 0.0,
+            "mean_score": round(float(df["score"].mean()), 6) if len(df) else 0.0,
+            "episodes": int(len(df)), "tasks": tasks}
 
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -160,7 +173,7 @@ def run(cfg: DictConfig) -> dict:
     out_root = Path(cfg.eval.out_root)
     if not out_root.is_absolute():
         out_root = ROOT / out_root
-    out_dir = out_root / cfg.agent.name
+    out_dir = out_root / cfg.suite.name / cfg.agent.name
     if cfg.eval.merge:
         df = merge_shards(out_dir)
     else:

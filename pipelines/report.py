@@ -1,10 +1,13 @@
 """Stage `report`: paper-style tables and figures from the evaluation rows.
 
-For every agent under ``reports/eval/<agent>/episodes.parquet`` it renders the RoboMP² paper's
-Table 8 layout (tasks as columns, levels as rows, each level's average in the last column) to
-``reports/tables/<suite>_<agent>.md`` and ``.tex``, a long table with Wilson confidence intervals
-(``<suite>_<agent>_ci.md``) so that small-sample numbers are not over-read, and a heat-map figure
-``reports/figures/<suite>_<agent>.png``. Every table states the profile, the agent and the number
+For every (suite, agent) under ``reports/eval/<suite>/<agent>/episodes.parquet`` it renders the
+RoboMP² paper's Table 8 layout (tasks as columns, levels as rows, each level's average in the
+last column) to ``reports/tables/<suite>_<agent>.md`` and ``.tex`` (for a partial-credit suite
+such as ravens the mean score x 100 comes first, success beside it), a long table with
+confidence intervals (``<suite>_<agent>_ci.md``: Wilson for success, Student-t for the mean
+score) so that small-sample numbers are not over-read, a heat-map figure
+``reports/figures/eval/<suite>_<agent>.png`` and ``agents.md`` (one section per suite).
+Every table states the profile, the agent and the number
 of episodes behind each cell.
 
 Commands:
@@ -52,9 +55,11 @@ def _abs(p: str) -> Path:
     return q if q.is_absolute() else ROOT / q
 
 
-def task_level_table(df: pd.DataFrame, task_order: Sequence[str], level_order: Sequence[str]) -> pd.DataFrame:
-    """Success rate in percent, levels x tasks (NaN where a task is not part of a level), + Avg."""
-    rates = df.groupby(["level", "task"])["success"].mean().mul(100).unstack("task")
+def task_level_table(df: pd.DataFrame, task_order: Sequence[str], level_order: Sequence[str],
+                     column: str = "success") -> pd.DataFrame:
+    """Mean of ``column`` (success, or the partial-credit score) x 100, levels x tasks (NaN where
+    a task is not part of a level), + Avg."""
+    rates = df.groupby(["level", "task"])[column].mean().mul(100).unstack("task")
     tasks = [t for t in task_order if t in rates.columns]
     levels = [lv for lv in level_order if lv in rates.index]
     table = rates.reindex(index=levels, columns=tasks)
@@ -62,13 +67,34 @@ def task_level_table(df: pd.DataFrame, task_order: Sequence[str], level_order: S
     return table
 
 
+def mean_interval(values: Sequence[float], level: float = 0.95) -> tuple[float, float]:
+    """Student-t interval of a mean score in [0, 1] (clipped; a single value or a constant
+    sample gives a zero-width interval at the value).
+
+    Example:
+        >>> mean_interval([0.5, 1.0, 1.0, 0.75])
+        (0.4316, 1.0)
+    """
+    import numpy as np
+    from scipy import stats
+
+    x = np.asarray(list(values), dtype=float)
+    if len(x) == 0:
+        return (0.0, 1.0)
+    m = float(x.mean())
+    if len(x) < 2 or float(x.std()) == 0.0:
+        return (round(m, 4), round(m, 4))
+    half = float(stats.t.ppf(0.5 + level / 2, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x)))
+    return (round(max(0.0, m - half), 4), round(min(1.0, m + half), 4))
+
+
 def _fmt(v: float) -> str:
     return "-" if pd.isna(v) else f"{v:.1f}"
 
 
-def to_markdown(table: pd.DataFrame, caption: str, numbered: dict[str, int]) -> str:
+def to_markdown(table: pd.DataFrame, caption: str, numbered: dict[str, int], level_label: str = "level") -> str:
     cols = list(table.columns)
-    head = "| Level | " + " | ".join(str(numbered.get(c, c)) for c in cols) + " |"
+    head = f"| {level_label.capitalize()} | " + " | ".join(str(numbered.get(c, c)) for c in cols) + " |"
     sep = "|---|" + "---:|" * len(cols)
     lines = [f"**{caption}**", "", head, sep]
     for lv, row in table.iterrows():
@@ -78,11 +104,12 @@ def to_markdown(table: pd.DataFrame, caption: str, numbered: dict[str, int]) -> 
     return "\n".join(lines) + "\n"
 
 
-def to_latex(table: pd.DataFrame, caption: str, numbered: dict[str, int]) -> str:
+def to_latex(table: pd.DataFrame, caption: str, numbered: dict[str, int], level_label: str = "level") -> str:
     cols = list(table.columns)
     spec = "l" + "r" * len(cols)
     lines = ["\\begin{table}[t]", "\\centering", "\\small", f"\\begin{{tabular}}{{{spec}}}", "\\toprule",
-             "Level & " + " & ".join(str(numbered.get(c, c)) for c in cols) + " \\\\", "\\midrule"]
+             f"{level_label.capitalize()} & " + " & ".join(str(numbered.get(c, c)) for c in cols) + " \\\\",
+             "\\midrule"]
     for lv, row in table.iterrows():
         lines.append(f"{lv} & " + " & ".join(_fmt(row[c]) for c in cols) + " \\\\")
     esc = caption.replace("_", "\\_").replace("%", "\\%")
@@ -90,19 +117,32 @@ def to_latex(table: pd.DataFrame, caption: str, numbered: dict[str, int]) -> str
     return "\n".join(lines) + "\n"
 
 
-def ci_table(df: pd.DataFrame, level_ci: float, task_order: Sequence[str] = ()) -> str:
-    """Long table, one row per (task, level) in suite order, with the Wilson interval."""
-    lines = ["| task | level | episodes | success % | Wilson CI % |", "|---|---|---:|---:|---|"]
+def ci_table(df: pd.DataFrame, level_ci: float, task_order: Sequence[str] = (), partial_credit: bool = False,
+             level_label: str = "level") -> str:
+    """Long table, one row per (task, level) in suite order, with the Wilson interval of the
+    success rate (and, for partial-credit suites, the mean score x 100 with its t interval)."""
+    head = f"| task | {level_label} | episodes | "
+    if partial_credit:
+        lines = [head + "mean score x100 | 95% CI | success % | Wilson CI % |", "|---|---|---:|---:|---|---:|---|"]
+    else:
+        lines = [head + "success % | Wilson CI % |", "|---|---|---:|---:|---|"]
     rank = {t: k for k, t in enumerate(task_order)}
     groups = sorted(df.groupby(["task", "level"]), key=lambda kv: (rank.get(kv[0][0], len(rank)), kv[0]))
     for (task, level), g in groups:
         k, n = int(g["success"].sum()), len(g)
         lo, hi = wilson(k, n, level_ci)
-        lines.append(f"| {task} | {level} | {n} | {100 * k / n:.1f} | [{100 * lo:.1f}, {100 * hi:.1f}] |")
+        success = f"{100 * k / n:.1f} | [{100 * lo:.1f}, {100 * hi:.1f}]"
+        if partial_credit:
+            slo, shi = mean_interval(g["score"], level_ci)
+            score = f"{100 * g['score'].mean():.1f} | [{100 * slo:.1f}, {100 * shi:.1f}]"
+            lines.append(f"| {task} | {level} | {n} | {score} "
+                         f"| {success} |")
+        else:
+            lines.append(f"| {task} | {level} | {n} | {success} |")
     return "\n".join(lines) + "\n"
 
 
-def heatmap(table: pd.DataFrame, path: Path, title: str, numbered: dict[str, int]) -> None:
+def heatmap(table: pd.DataFrame, path: Path, title: str, numbered: dict[str, int], label: str = "success %") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -119,7 +159,7 @@ def heatmap(table: pd.DataFrame, path: Path, title: str, numbered: dict[str, int
             ax.text(c, r, f"{v:.0f}", ha="center", va="center", fontsize=7,
                     color="white" if v < 60 else "black")
     ax.set_title(title, fontsize=9)
-    fig.colorbar(im, ax=ax, fraction=0.03, label="success %")
+    fig.colorbar(im, ax=ax, fraction=0.03, label=label)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.png")
@@ -135,54 +175,79 @@ def _write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def run(cfg: DictConfig) -> dict:
-    """Render every agent's tables and figure; returns per-agent level averages."""
-    from pipelines.tasks import load_suite, task_names
-    from pipelines.tasks.suite import _declared_tasks
+def find_runs(eval_root: Path) -> list[tuple[str, str]]:
+    """The (suite, agent) pairs with rows under ``eval_root/<suite>/<agent>/episodes.parquet``."""
+    return sorted((p.parent.parent.name, p.parent.name) for p in eval_root.glob("*/*/episodes.parquet"))
 
+
+def render_run(df: pd.DataFrame, suite_name: str, agent: str, meta: dict, rc: DictConfig, profile: str) -> dict:
+    """One (suite, agent)'s tables and heat map; returns its summary entry."""
+    from pipelines.tasks import load_suite
+
+    suite = load_suite(suite_name)
+    order = suite.task_order  # benchmark numbering
+    numbered = {t: k + 1 for k, t in enumerate(order)}
+    partial = suite.scoring == "partial_credit"
+    label = suite.level_label
+    n = df.groupby(["task", "level"]).size()
+    counts = f"{int(n.min())}-{int(n.max())}" if n.min() != n.max() else f"{int(n.min())}"
+    cells = f"{counts} episodes per cell"
+    stem = f"{suite_name}_{agent}"
+    tables, figures = _abs(rc.tables_dir), _abs(rc.figures_dir)
+    success = task_level_table(df, order, suite.level_names(), "success")
+    success_caption = (f"Success rate (%) of agent `{agent}` on suite `{suite_name}` per task and {label}; "
+                       f"profile {profile}; {cells}; Avg = mean over the {label}'s tasks.")
+    md = to_markdown(success, success_caption, numbered, label)
+    tex = to_latex(success, success_caption, numbered, label)
+    headline = success
+    if partial:
+        score = task_level_table(df, order, suite.level_names(), "score")
+        score_caption = (f"Mean score (partial credit x 100) of agent `{agent}` on suite `{suite_name}` per task and "
+                         f"{label}; profile {profile}; {cells}; Avg = mean over the {label}'s tasks.")
+        md = to_markdown(score, score_caption, numbered, label) + "\n" + md
+        tex = to_latex(score, score_caption, numbered, label) + "\n" + tex
+        headline = score
+    _write(tables / f"{stem}.md", md)
+    _write(tables / f"{stem}.tex", tex)
+    _write(tables / f"{stem}_ci.md", f"**{score_caption if partial else success_caption}**\n\n" +
+           ci_table(df, float(rc.ci_level), order, partial, label))
+    heatmap(headline, figures / f"{stem}.png", f"{agent} on {suite_name} ({profile}, {int(n.min())} ep/cell)",
+            numbered, "mean score x100" if partial else "success %")
+    entry = {"suite": suite_name, "scoring": suite.scoring,
+             "level_avg": {lv: round(float(v), 2) for lv, v in success["Avg"].items()},
+             "episodes": int(len(df)), "description": meta.get("agent_description", {"agent": agent})}
+    if partial:
+        entry["level_score_avg"] = {lv: round(float(v), 2) for lv, v in headline["Avg"].items()}
+    return entry
+
+
+def run(cfg: DictConfig) -> dict:
+    """Render every (suite, agent)'s tables and figure; returns per-suite, per-agent averages."""
     rc = cfg.report
     eval_root = _abs(rc.eval_root)
-    found = sorted(p.parent.name for p in eval_root.glob("*/episodes.parquet"))
-    wanted = found if rc.agents in (None, "all") else list(rc.agents)
-    missing = [a for a in wanted if a not in found]
+    found = find_runs(eval_root)
+    agents = {a for _, a in found}
+    wanted = found if rc.agents in (None, "all") else [(s, a) for s, a in found if a in set(rc.agents)]
+    missing = [] if rc.agents in (None, "all") else [a for a in rc.agents if a not in agents]
     if missing or not wanted:
-        raise FileNotFoundError(f"no evaluation rows for {missing or 'any agent'} under {eval_root} "
-                                f"(found: {found}); run `python -m pipelines.evaluate` first")
-    summary: dict = {"agents": {}}
-    for agent in wanted:
-        path = eval_root / agent / "episodes.parquet"
-        df = pd.read_parquet(path)
-        for suite_name, sdf in df.groupby("suite"):
-            suite = load_suite(suite_name)
-            order = task_names(suite_name)
-            declared = _declared_tasks(suite_name) or order  # benchmark numbering
-            numbered = {t: k + 1 for k, t in enumerate(declared)}
-            table = task_level_table(sdf, order, suite.level_names())
-            n = sdf.groupby(["task", "level"]).size()
-            meta = {}
-            mpath = eval_root / agent / "metrics.json"
-            if mpath.exists():
-                meta = json.loads(mpath.read_text())
-            profile = meta.get("profile", cfg.get("profile", "default"))
-            caption = (f"Success rate (%) of agent `{agent}` on suite `{suite_name}` per task and level; "
-                       f"profile {profile}; {int(n.min())}-{int(n.max())} episodes per cell; "
-                       f"Avg = mean over the level's tasks.")
-            stem = f"{suite_name}_{agent}"
-            tables = _abs(rc.tables_dir)
-            _write(tables / f"{stem}.md", to_markdown(table, caption, numbered))
-            _write(tables / f"{stem}.tex", to_latex(table, caption, numbered))
-            _write(tables / f"{stem}_ci.md", f"**{caption}**\n\n" + ci_table(sdf, float(rc.ci_level), declared))
-            heatmap(table, _abs(rc.figures_dir) / f"{stem}.png",
-                    f"{agent} on {suite_name} ({profile}, {int(n.min())} ep/cell)", numbered)
-            summary["agents"][agent] = {
-                "suite": suite_name,
-                "level_avg": {lv: round(float(v), 2) for lv, v in table["Avg"].items()},
-                "episodes": int(len(sdf)),
-            }
-            log.info("agent %s: %s", agent, summary["agents"][agent]["level_avg"])
-            summary["agents"][agent]["description"] = meta.get("agent_description", {"agent": agent})
+        raise FileNotFoundError(f"no evaluation rows for {missing or 'any agent'} under {eval_root}/<suite>/<agent>/ "
+                                f"(found: {[f'{s}/{a}' for s, a in found]}); run `python -m pipelines.evaluate` first")
+    summary: dict = {"suites": {}}
+    for suite_name, agent in wanted:
+        run_dir = eval_root / suite_name / agent
+        df = pd.read_parquet(run_dir / "episodes.parquet")
+        if df.empty:
+            raise ValueError(f"{run_dir / 'episodes.parquet'} has no rows")
+        stray = sorted(set(df["suite"]) - {suite_name})
+        if stray:
+            raise ValueError(f"{run_dir / 'episodes.parquet'} holds rows of suite(s) {stray}, not only {suite_name!r}")
+        meta = json.loads((run_dir / "metrics.json").read_text()) if (run_dir / "metrics.json").exists() else {}
+        profile = meta.get("profile", cfg.get("profile", "default"))
+        entry = render_run(df, suite_name, agent, meta, rc, profile)
+        summary["suites"].setdefault(suite_name, {})[agent] = entry
+        log.info("%s / %s: %s", suite_name, agent, entry.get("level_score_avg", entry["level_avg"]))
     tables = _abs(rc.tables_dir)
-    _write(tables / "agents.md", agents_table(summary["agents"]))
+    _write(tables / "agents.md", agents_table(summary["suites"]))
     index_path = _abs(rc.index_metrics) if rc.get("index_metrics") else None
     if index_path is not None and index_path.exists():
         _write(tables / "retrieval.md", retrieval_tables(json.loads(index_path.read_text())))
@@ -191,18 +256,30 @@ def run(cfg: DictConfig) -> dict:
     return summary
 
 
-def agents_table(agents: dict) -> str:
-    """One row per agent: each level's average success and what produced it."""
-    levels = sorted({lv for a in agents.values() for lv in a["level_avg"]})
-    lines = ["**Average success rate (%) per level, all agents (suite vima).**", "",
-             "| agent | " + " | ".join(levels) + " | episodes | backend | perceptor |",
-             "|---|" + "---:|" * len(levels) + "---:|---|---|"]
-    for name, a in agents.items():
-        d = a.get("description", {})
-        cells = [_fmt(a["level_avg"].get(lv, float("nan"))) for lv in levels]
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {a['episodes']} | {d.get('backend', 'scripted oracle')}"
-                     f" | {d.get('perceptor', 'ground truth')} |")
-    return "\n".join(lines) + "\n"
+def agents_table(suites: dict) -> str:
+    """Per suite, one row per agent: each level's average (mean score for partial-credit
+    suites, with success beside it) and what produced it."""
+    out = []
+    for suite_name, agents in suites.items():
+        partial = any(a.get("scoring") == "partial_credit" for a in agents.values())
+        levels = list(dict.fromkeys(lv for a in agents.values() for lv in a["level_avg"]))
+        what = "mean score x100 (success %)" if partial else "success rate (%)"
+        out += [f"**Average {what} per level, all agents (suite {suite_name}).**", "",
+                "| agent | " + " | ".join(levels) + " | episodes | backend | perceptor |",
+                "|---|" + "---:|" * len(levels) + "---:|---|---|"]
+        for name, a in agents.items():
+            d = a.get("description", {})
+            if partial:
+                nan = float("nan")
+                cells = [f"{_fmt(a['level_score_avg'].get(lv, nan))} ({_fmt(a['level_avg'].get(lv, nan))})"
+                         for lv in levels]
+            else:
+                cells = [_fmt(a["level_avg"].get(lv, float("nan"))) for lv in levels]
+            backend = d.get("backend", "scripted oracle")
+            out.append(f"| {name} | " + " | ".join(cells) + f" | {a['episodes']} | {backend}"
+                       f" | {d.get('perceptor', 'ground truth')} |")
+        out.append("")
+    return "\n".join(out)
 
 
 def retrieval_tables(m: dict) -> str:

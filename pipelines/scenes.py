@@ -72,9 +72,9 @@ def _abs(p: str | Path) -> Path:
 def parts(cfg: DictConfig) -> list[Part]:
     """The validated parts of ``cfg.scenes.parts``; errors name the field."""
     from pipelines.datasets.scenes import SPLITS
-    from pipelines.tasks import load_suite
+    from pipelines.tasks.suite import suite_of
 
-    suite = load_suite(cfg.suite.name)
+    suite = suite_of(cfg)
     ids = set(cfg.scenes.in_distribution)
     for lv in ids:
         if lv not in suite.levels:
@@ -151,13 +151,13 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     from pipelines.datasets.scenes import FORMAT, camera_models, render_scene, staged_output, write_json, write_shard
     from pipelines.sim import textures as tex
     from pipelines.sim.shapes import shape_names
-    from pipelines.tasks import load_suite
+    from pipelines.tasks.suite import suite_of
 
     sc = cfg.scenes
     plan = parts(cfg)
     smp = sampler(cfg)
     wcfg = world_config(cfg)
-    suite = load_suite(cfg.suite.name)
+    suite = suite_of(cfg)
     shard_size = int(sc.shard_size)
     if shard_size < 1:
         raise ValueError(f"scenes.shard_size must be >= 1, got {shard_size}")

@@ -9,6 +9,7 @@ import pytest
 from pipelines import evaluate, report
 from pipelines.agents.base import EpisodeResult
 from pipelines.config import compose
+from pipelines.tasks import task_names
 
 
 def _cfg(tmp_path: Path, *extra: str):
@@ -18,14 +19,15 @@ def _cfg(tmp_path: Path, *extra: str):
 
 def test_evaluate_writes_rows_and_metrics(tmp_path):
     m = evaluate.run(_cfg(tmp_path))
-    out = tmp_path / "eval" / "oracle"
+    out = tmp_path / "eval" / "vima" / "oracle"
     df = pd.read_parquet(out / "episodes.parquet")
     assert list(df.columns) == evaluate.COLUMNS
     assert len(df) == 2 * 2 * 2
     assert df["success"].all() and (df["outcome"] == "success").all()
     saved = json.loads((out / "metrics.json").read_text())
     assert saved["suite"] == "vima"
-    assert saved["tasks"]["rotate"]["L3"] == {"success_rate": 1.0, "episodes": 2}
+    assert saved["tasks"]["rotate"]["L3"] == {"success_rate": 1.0, "mean_score": 1.0, "episodes": 2}
+    assert saved["success_rate"] == saved["mean_score"] == 1.0 and saved["episodes"] == 8
     assert m["tasks"] == saved["tasks"]
     # the same config gives the same rows (wall time aside)
     evaluate.run(_cfg(tmp_path))
@@ -61,7 +63,7 @@ def test_shards_merge_into_one_metrics_file(tmp_path):
     evaluate.run(_cfg(tmp_path, "eval.shard=b", "eval.seed_start=1", "eval.episodes=1"))
     m = evaluate.run(_cfg(tmp_path, "eval.merge=true"))
     assert m["tasks"]["visual_manipulation"]["L1"]["episodes"] == 2
-    df = pd.read_parquet(tmp_path / "eval" / "oracle" / "episodes.parquet")
+    df = pd.read_parquet(tmp_path / "eval" / "vima" / "oracle" / "episodes.parquet")
     assert sorted(df["seed"].unique()) == [0, 1]
     # overlapping shards are refused
     evaluate.run(_cfg(tmp_path, "eval.shard=c", "eval.seed_start=1", "eval.episodes=1"))
@@ -77,12 +79,12 @@ def test_report_renders_table8_layout(tmp_path):
     summary = report.run(cfg)
     md = (tmp_path / "t" / "vima_oracle.md").read_text()
     assert "| Level | 1 | 3 | Avg |" in md and "| L1 | 100.0 | 100.0 | 100.0 |" in md
-    assert "profile default" in md and "2-2 episodes per cell" in md
+    assert "profile default" in md and "2 episodes per cell" in md
     tex = (tmp_path / "t" / "vima_oracle.tex").read_text()
     assert "\\begin{tabular}" in tex and "L3 & 100.0 & 100.0 & 100.0" in tex
     assert (tmp_path / "f" / "vima_oracle.png").stat().st_size > 1000
     assert "[" in (tmp_path / "t" / "vima_oracle_ci.md").read_text()
-    assert summary["agents"]["oracle"]["level_avg"] == {"L1": 100.0, "L3": 100.0}
+    assert summary["suites"]["vima"]["oracle"]["level_avg"] == {"L1": 100.0, "L3": 100.0}
     assert "| oracle | 100.0 | 100.0 |" in (tmp_path / "t" / "agents.md").read_text()
 
 
@@ -97,3 +99,43 @@ def test_wilson_interval():
     assert lo == 0.0 and 0.25 < hi < 0.35
     lo, hi = report.wilson(10, 10)
     assert hi == 1.0 and 0.65 < lo < 0.75
+
+
+def test_suites_write_apart_and_report_keys_by_suite_and_agent(tmp_path):
+    """A second suite's run lands beside the first, never over it; ravens tables lead with the score."""
+    evaluate.run(_cfg(tmp_path, "eval.episodes=1"))
+    m = evaluate.run(compose([f"eval.out_root={tmp_path / 'eval'}", "suite=ravens", "eval.episodes=1",
+                              "eval.tasks=[packing_shapes,towers_of_hanoi]"]))
+    assert m["suite"] == "ravens" and set(m["tasks"]) == {"packing_shapes", "towers_of_hanoi"}
+    assert set(m["tasks"]["towers_of_hanoi"]) == {"seen", "unseen"}
+    assert (tmp_path / "eval" / "vima" / "oracle" / "episodes.parquet").exists()
+    rows = pd.read_parquet(tmp_path / "eval" / "ravens" / "oracle" / "episodes.parquet")
+    assert set(rows["suite"]) == {"ravens"} and len(rows) == 4
+    cfg = compose([f"report.eval_root={tmp_path / 'eval'}", f"report.tables_dir={tmp_path / 't'}",
+                   f"report.figures_dir={tmp_path / 'f'}", f"report.summary={tmp_path / 's.json'}",
+                   f"report.index_metrics={tmp_path / 'none.json'}"])
+    summary = report.run(cfg)
+    assert set(summary["suites"]) == {"vima", "ravens"}
+    md = (tmp_path / "t" / "ravens_oracle.md").read_text()
+    assert md.index("Mean score") < md.index("Success rate") and "| Split | 1 | 4 | Avg |" in md
+    ci = (tmp_path / "t" / "ravens_oracle_ci.md").read_text()
+    assert "| towers_of_hanoi | seen | 1 | 100.0 |" in ci
+    agents = (tmp_path / "t" / "agents.md").read_text()
+    assert "suite vima" in agents and "suite ravens" in agents
+    assert "| oracle | 100.0 (100.0) | 100.0 (100.0) |" in agents
+
+
+def test_the_composed_suite_config_is_the_one_used(tmp_path):
+    """An override of the suite group changes what evaluate runs (it is not reread from the file)."""
+    base = compose(["suite=ravens"])
+    n_tasks = len(task_names("ravens"))
+    assert len(evaluate.selection(base)) == n_tasks * 2 * 10
+    cfg = compose(["suite=ravens", "~suite.splits.unseen", "eval.episodes=1",
+                   "suite.splits.seen.colours=[orange,purple,pink,white,red,green]"])
+    triples = evaluate.selection(cfg)
+    assert {lv for _, lv, _ in triples} == {"seen"} and len(triples) == n_tasks
+    df = evaluate.run_episodes(cfg, [("stack_block_pyramid", "seen", 100000)])
+    prompt = df.iloc[0]["prompt"]
+    assert all(c in prompt for c in ("orange", "purple", "pink", "white", "red", "green")), prompt
+    with pytest.raises(ValueError, match="unknown colour 'mauve'"):
+        compose(["suite=ravens", "suite.splits.seen.colours=[mauve,red,green,blue,cyan,gray]"])

@@ -54,7 +54,14 @@ from typing import Any
 
 import numpy as np
 
-from pipelines.datasets.subgoals import StepFact, SubGoal, describe_step, frame_labels, subgoals_from_steps
+from pipelines.datasets.subgoals import (
+    StepFact,
+    SubGoal,
+    describe_step,
+    frame_labels,
+    planned_subgoals,
+    subgoals_from_steps,
+)
 
 REPO_ID = "local/vima_demos"
 CAMERAS = ("top", "front")
@@ -130,6 +137,8 @@ class EpisodeTrace:
         if env.world is None:
             raise RuntimeError("attach the trace after env.reset()")
         self.env = env
+        self.plan = list(env.episode.subgoals)  # the task's own sub-goal plan (ravens), if any
+        self.tags: list[int | None] = []  # per step: the plan entry its action served
         self.initial = env.world.poses().copy()
         self.end_effector = env.episode.end_effector
         self._prev_on_frame = env.on_frame
@@ -149,6 +158,8 @@ class EpisodeTrace:
             self._emit(self._frame_from_obs(out[0], "settled"))
             fact.frames = (first, self.n_frames)
             self.facts.append(fact)
+            served = env.last_action[0] if valid else None
+            self.tags.append(getattr(served, "subgoal", None))
             self.actions.append(act)
             self.last_info = info
             self._step_no += 1
@@ -190,7 +201,13 @@ class EpisodeTrace:
 
     # -- results ------------------------------------------------------------------------
     def subgoals(self) -> list[SubGoal]:
-        """The sub-goals so far (a trace with no step yet has none)."""
+        """The sub-goals so far (a trace with no step yet has none).
+
+        Tasks with a sub-goal plan (ravens) name their sub-goals; otherwise they are read off
+        the actions (vima).
+        """
+        if getattr(self, "plan", None):
+            return planned_subgoals(self.plan, self.facts, self.tags)
         return subgoals_from_steps(self.facts)
 
 

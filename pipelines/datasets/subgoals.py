@@ -231,6 +231,43 @@ def subgoals_from_steps(facts: list[StepFact]) -> list[SubGoal]:
     return out
 
 
+def planned_subgoals(plan: list[dict], facts: list[StepFact], tags: list[int | None]) -> list[SubGoal]:
+    """Sub-goals from a task's own plan (``Episode.subgoals``): consecutive steps serving the same
+    plan entry (``tags[k]``: the entry step k served) are one sub-goal with the plan's text and
+    assertions; a step that served none (an invalid action, an untagged policy's step) is phrased
+    from what it did, as :func:`subgoals_from_steps` does.
+
+    Example:
+        >>> plan = [{"text": "move the small disk to the left peg", "positive": "p", "negative": "n",
+        ...          "kind": "move_to", "object_indices": [1, 0]}]
+        >>> facts = [StepFact(k, "push", 1, "region", names={0: "stand", 1: "small disk"}, frames=(2 * k, 2 * k + 2))
+        ...          for k in range(2)]
+        >>> [(g.text, g.steps, g.start, g.end) for g in planned_subgoals(plan, facts, [0, 0])]
+        [('move the small disk to the left peg', [0, 1], 0, 4)]
+    """
+    if len(tags) != len(facts):
+        raise ValueError(f"{len(facts)} steps but {len(tags)} sub-goal tags")
+    groups: list[tuple[int | None, list[StepFact]]] = []
+    for f, tag in zip(facts, tags, strict=True):
+        if tag is not None and not 0 <= tag < len(plan):
+            raise ValueError(f"step {f.step} serves sub-goal {tag}, but the plan has {len(plan)}")
+        if groups and tag is not None and groups[-1][0] == tag:
+            groups[-1][1].append(f)
+        else:
+            groups.append((tag, [f]))
+    out = []
+    for k, (tag, g) in enumerate(groups):
+        if tag is None:
+            text, pos, neg, kind, objs = _phrase(g)
+        else:
+            entry = plan[tag]
+            text, pos, neg, kind = entry["text"], entry["positive"], entry["negative"], entry["kind"]
+            names = g[-1].names
+            objs = [names[i] for i in entry.get("object_indices", []) if i in names]
+        out.append(SubGoal(k, kind, text, pos, neg, [f.step for f in g], objs, g[0].frames[0], g[-1].frames[1]))
+    return out
+
+
 def _phrase(group: list[StepFact]) -> tuple[str, str, str, str, list[str]]:
     """(sub-instruction, positive, negative, kind, object descriptions) of a group of steps."""
     last = group[-1]

@@ -113,12 +113,17 @@ class _Motion:
 
 
 def pick_place(world: World, pick: Sequence[float], place: Sequence[float], rotation: float = 0.0,
-               on_frame: FrameCallback | None = None, fps: float = 10.0) -> PrimitiveResult:
+               on_frame: FrameCallback | None = None, fps: float = 10.0,
+               lift: float = LIFT_HEIGHT) -> PrimitiveResult:
     """Suction pick at ``pick`` (x, y), place at ``place`` with the object turned by ``rotation`` rad.
 
     The carried object keeps its offset from the cup: it moves by ``place - pick``.
     Picking where no object is under the cup is a valid action that moves nothing.
+    ``lift`` is the transport height above the pick surface (0.3 m as VIMA-Bench; ravens'
+    rope task drags at a few centimetres, as CLIPort's primitive does for deformables).
     """
+    if not (isinstance(lift, int | float) and math.isfinite(lift) and 0.005 <= lift <= 0.5):
+        return PrimitiveResult(False, f"lift height must be in [0.005, 0.5] m, got {lift!r}")
     p0 = validate_point(world, pick, "pick")
     if isinstance(p0, str):
         return PrimitiveResult(False, p0)
@@ -144,10 +149,10 @@ def pick_place(world: World, pick: Sequence[float], place: Sequence[float], rota
             best_z, best_obj = z, (world.geom_object[g] if g >= 0 else -1)
     start = d.mocap_pos[cup].copy()
     touch = np.array([p0[0], p0[1], max(best_z, 0.0)])
-    _move_cup(world, motion, start, touch + [0, 0, LIFT_HEIGHT], "approach")
-    _move_cup(world, motion, touch + [0, 0, LIFT_HEIGHT], touch, "descend")
+    _move_cup(world, motion, start, touch + [0, 0, lift], "approach")
+    _move_cup(world, motion, touch + [0, 0, lift], touch, "descend")
     if best_obj < 0:
-        _move_cup(world, motion, touch, touch + [0, 0, LIFT_HEIGHT], "lift")
+        _move_cup(world, motion, touch, touch + [0, 0, lift], "lift")
         _park_cup(world)
         return PrimitiveResult(True, f"nothing under the suction cup at {p0[0]:.3f}, {p0[1]:.3f}",
                                None, world.sim_steps - steps0)
@@ -165,7 +170,7 @@ def pick_place(world: World, pick: Sequence[float], place: Sequence[float], rota
         d.qpos[a + 3:a + 7] = _quat_mul(_yaw_quat(turned), obj_quat0)
         d.qvel[world._dadr[i]:world._dadr[i] + 6] = 0
 
-    lifted = touch + [0, 0, LIFT_HEIGHT]
+    lifted = touch + [0, 0, lift]
     _move_cup(world, motion, touch, lifted, "lift", carry=lambda p, f: carry(p, 0.0))
     # the carried object's lowest point relative to the cup tip, after turning
     carry(lifted, rot)
@@ -190,7 +195,7 @@ def pick_place(world: World, pick: Sequence[float], place: Sequence[float], rota
               carry=lambda p, f: carry(p, rot * f))
     _move_cup(world, motion, target_tip, drop, "place", carry=lambda p, f: carry(p, rot))
     world.held = None
-    _move_cup(world, motion, drop, drop + [0, 0, LIFT_HEIGHT], "retreat", settle_each=True)
+    _move_cup(world, motion, drop, drop + [0, 0, lift], "retreat", settle_each=True)
     world.settle()
     _park_cup(world)
     return PrimitiveResult(True, "", i, world.sim_steps - steps0)

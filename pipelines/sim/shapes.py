@@ -266,6 +266,67 @@ def _three_sided_rectangle(s: float) -> list[Part]:
     return [_box(w, hy, hz, hx - w, 0), _box(hx, w, hz, 0, hy - w), _box(hx, w, hz, 0, -(hy - w))]
 
 
+# ---------------------------------------------------------------------------- ravens (CLIPort family)
+def _stand(s: float) -> list[Part]:
+    # the pyramid's base: a low slab, three block widths long (along the object's y)
+    return [_box(0.045 * s, 0.1 * s, 0.004)]
+
+
+PEG_SPACING = 0.14  # m between the three pegs of the towers-of-hanoi stand (along its y)
+
+
+def _peg_stand(s: float) -> list[Part]:
+    # a board with three upright pegs; the disks (rings) slide over them
+    board = _box(0.06 * s, 0.22 * s, 0.005)
+    return [board] + [_cyl(0.007, 0.06, 0.0, y * s, 0.01 + 0.06) for y in (-PEG_SPACING, 0.0, PEG_SPACING)]
+
+
+def _disk(s: float) -> list[Part]:
+    # towers-of-hanoi: a flat ring whose hole (radius 0.014 m at every size) fits over a peg;
+    # the outer radius grows with the scale, so a bigger disk always holds a smaller one
+    r_in, r_out, hz = 0.014, 0.03 * s, 0.01
+    mid, thick = (r_in + r_out) / 2, r_out - r_in
+    return _ring_wall(mid, thick, 2 * hz, 12, 0.0)
+
+
+def _kit(s: float) -> list[Part]:
+    # assembling-kits: a thin board; the holes are separate flat marks resting through it
+    return [_box(0.07 * s, 0.25 * s, 0.001)]
+
+
+def _hole(name: str) -> Callable[[float], list[Part]]:
+    """A flat, non-colliding copy of a dragged shape's outline: a kit's hole for that shape."""
+    def build(s: float) -> list[Part]:
+        out = []
+        for p in SHAPES[name].parts(s):
+            hz = 0.002
+            size = (p.size[0], p.size[1], hz) if p.kind != "cylinder" else (p.size[0], hz, 0.0)
+            if p.kind == "prism":
+                size = (0.0, 0.0, hz)
+            out.append(Part(p.kind, size, (p.pos[0], p.pos[1], hz), p.yaw, p.polygon, collide=False))
+        return out
+    return build
+
+
+def _zone(s: float) -> list[Part]:
+    # separating-piles: a square outline on the table (visual only: blocks slide over it)
+    o, w = 0.075 * s, 0.004
+    return [_box(o, w, 0.001, 0, o - w, collide=False), _box(o, w, 0.001, 0, -(o - w), collide=False),
+            _box(w, o, 0.001, o - w, 0, collide=False), _box(w, o, 0.001, -(o - w), 0, collide=False)]
+
+
+def _three_sided_square(s: float) -> list[Part]:
+    # align-rope: three sides of a square drawn on the table, open toward -x (visual only)
+    o, w = 0.09 * s, 0.004
+    return [_box(o, w, 0.001, 0, o - w, collide=False), _box(o, w, 0.001, 0, -(o - w), collide=False),
+            _box(w, o, 0.001, o - w, 0, collide=False)]
+
+
+def _bead(s: float) -> list[Part]:
+    # one link of a rope (beads are chained by the world's tethers)
+    return [_cyl(0.008 * s, 0.008 * s)]
+
+
 def _entry(name: str, display: str, kind: str, extent: tuple[float, float, float], symmetry: float,
            profile: str | None, build: Callable[[float], list[Part]], hollow: bool = False,
            affords: tuple[str, ...] = ()) -> Shape:
@@ -314,7 +375,19 @@ SHAPES: dict[str, Shape] = {s.name: s for s in [
     _entry("line", "line", "special", (0.012, 0.4, 0.002), 180.0, None, _line),
     _entry("three_sided_rectangle", "three-sided rectangle", "special", (0.14, 0.22, 0.03), 360.0,
            None, _three_sided_rectangle),
+    _entry("stand", "stand", "special", (0.09, 0.2, 0.008), 180.0, "square", _stand),
+    _entry("peg_stand", "peg stand", "special", (0.12, 0.44, 0.13), 180.0, None, _peg_stand),
+    _entry("disk", "disk", "special", (0.06, 0.06, 0.02), 0.0, "round", _disk),
+    _entry("kit", "kit", "special", (0.14, 0.5, 0.002), 180.0, None, _kit),
+    _entry("zone", "zone", "special", (0.15, 0.15, 0.002), 90.0, None, _zone),
+    _entry("three_sided_square", "three-sided square", "special", (0.18, 0.18, 0.002), 360.0, None,
+           _three_sided_square),
+    _entry("bead", "bead", "special", (0.016, 0.016, 0.016), 0.0, "round", _bead),
 ]}
+# a kit hole for every dragged shape (assembling-kits)
+SHAPES.update({f"hole_{n}": _entry(f"hole_{n}", f"{s.display} hole", "special", (s.extent[0], s.extent[1], 0.004),
+                                   s.symmetry, s.profile, _hole(n))
+               for n, s in list(SHAPES.items()) if s.kind == "dragged"})
 
 
 def shape_names(kind: str | None = None) -> list[str]:

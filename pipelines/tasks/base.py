@@ -87,11 +87,17 @@ class Episode:
     params: dict[str, Any] = field(default_factory=dict)  # task-specific (targets, angle ...)
     end_effector: Literal["suction", "spatula"] = "suction"
     n_oracle_steps: int = 1
+    #: a suite's own horizon rule (ravens: the benchmark's max steps, >= 1.5x the oracle's);
+    #: None = vima's rule, the oracle's step count + 2
+    horizon_steps: int | None = None
+    #: the ordered sub-instructions an expert follows, when the task defines them (ravens):
+    #: dicts with text, positive, negative, kind, objects; empty = read off the actions
+    subgoals: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def horizon(self) -> int:
-        """Maximum number of actions: the oracle's step count + 2 (benchmark.md)."""
-        return self.n_oracle_steps + 2
+        """Maximum number of actions: ``horizon_steps``, else the oracle's step count + 2 (benchmark.md)."""
+        return self.horizon_steps if self.horizon_steps is not None else self.n_oracle_steps + 2
 
     def role(self, role: str) -> list[int]:
         """Indices of the objects whose ``meta['role']`` is ``role``, in scene order."""
@@ -117,6 +123,7 @@ class Episode:
                        for k, a in self.assets.items()},
             "params": _jsonable(self.params),
             "horizon": self.horizon,
+            "subgoals": [g["text"] for g in self.subgoals],
         }
 
 
@@ -142,6 +149,9 @@ class Action:
     pose0: tuple[float, float]
     pose1: tuple[float, float]
     rotation: float = 0.0
+    #: index into ``Episode.subgoals`` of the sub-instruction this action serves (oracles of
+    #: tasks with a sub-goal plan set it; not part of the action itself)
+    subgoal: int | None = field(default=None, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
         return {"primitive": self.primitive, "pose0": list(self.pose0), "pose1": list(self.pose1),
@@ -229,7 +239,7 @@ def sample_positions(rng: np.random.Generator, radii: list[float], config: World
 class Task:
     """Base class: subclasses set the class attributes and implement the three methods."""
 
-    suite: ClassVar[str] = "vima"
+    suite: ClassVar[str] = ""  # every task names its suite; register() refuses one that does not
     name: ClassVar[str] = ""
     description: ClassVar[str] = ""  # benchmark.md's one-line meaning
     end_effector: ClassVar[Literal["suction", "spatula"]] = "suction"
@@ -298,6 +308,7 @@ def _reorder(ep: Episode, order: np.ndarray) -> Episode:
     for a in ep.assets.values():
         a.poses = {new_index[i]: p for i, p in a.poses.items()}
     ep.params = _remap(ep.params, new_index)
+    ep.subgoals = _remap(ep.subgoals, new_index)
     return ep
 
 
@@ -331,7 +342,18 @@ _REGISTRY: dict[str, dict[str, type[Task]]] = {}
 
 
 def register(cls: type[Task]) -> type[Task]:
-    """Class decorator: make a task available as ``get_task(cls.suite, cls.name)``."""
+    """Class decorator: make a task available as ``get_task(cls.suite, cls.name)``.
+
+    A task must name its suite and itself (no task silently joins a default suite), and a
+    (suite, name) pair is registered once.
+    """
+    if not cls.suite or not cls.name:
+        raise ValueError(f"task class {cls.__qualname__} must set both `suite` and `name` "
+                         f"(got suite={cls.suite!r}, name={cls.name!r})")
+    prev = _REGISTRY.get(cls.suite, {}).get(cls.name)
+    if prev is not None and prev is not cls and prev.__qualname__ != cls.__qualname__:
+        raise ValueError(f"task {cls.suite}/{cls.name} is registered twice: {prev.__qualname__} and "
+                         f"{cls.__qualname__}")
     _REGISTRY.setdefault(cls.suite, {})[cls.name] = cls
     return cls
 
@@ -360,6 +382,25 @@ def get_task(suite: str, name: str, config: WorldConfig | None = None) -> Task:
     return _REGISTRY[suite][name](config)
 
 
+def order_tasks(suite: str, order: list[str]) -> None:
+    """Put ``suite``'s registered tasks in ``order`` (a suite package's TASK_ORDER); others go last."""
+    rank = {n: k for k, n in enumerate(order)}
+    reg = _REGISTRY.get(suite, {})
+    _REGISTRY[suite] = dict(sorted(reg.items(), key=lambda kv: rank.get(kv[0], len(rank))))
+
+
+def suite_packages() -> list[str]:
+    """The suite packages under ``pipelines/tasks/`` (each sub-package is one suite plug-in)."""
+    import pkgutil
+
+    import pipelines.tasks as pkg
+
+    return sorted(m.name for m in pkgutil.iter_modules(pkg.__path__) if m.ispkg)
+
+
 def _load_all() -> None:
-    # importing the suite packages registers their tasks
-    import pipelines.tasks.vima  # noqa: F401
+    # importing the suite packages registers their tasks; a new suite is a new sub-package
+    import importlib
+
+    for name in suite_packages():
+        importlib.import_module(f"pipelines.tasks.{name}")

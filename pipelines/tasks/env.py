@@ -22,6 +22,7 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -31,7 +32,7 @@ import numpy as np
 from pipelines.sim.effectors import pick_place, push
 from pipelines.sim.world import World, WorldConfig
 from pipelines.tasks.base import Action, Episode, TaskState, Verdict, get_task
-from pipelines.tasks.suite import load_suite
+from pipelines.tasks.suite import Suite, load_suite
 
 PRIMITIVES = ("pick_place", "push")
 
@@ -73,12 +74,18 @@ class TabletopEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"]}
 
-    def __init__(self, suite: str = "vima", task: str = "visual_manipulation", level: str = "L1",
+    def __init__(self, suite: str | Suite = "vima", task: str = "visual_manipulation", level: str = "L1",
                  world: WorldConfig | dict | None = None, segmentation: bool = True,
                  render_assets: bool = True, render_mode: str | None = "rgb_array"):
         self.world_config = WorldConfig(**world) if isinstance(world, dict) else (world or WorldConfig())
-        self.suite = load_suite(suite)
-        self.task = get_task(suite, task, self.world_config)
+        # a Suite object (a stage's composed config, overrides included) or a suite name (its file)
+        self.suite = suite if isinstance(suite, Suite) else load_suite(suite)
+        self.task = get_task(self.suite.name, task, self.world_config)
+        # a task may need other physics (piles, rope): its overrides apply to its world only
+        overrides = dict(getattr(self.task, "world_overrides", {}) or {})
+        if overrides:
+            self.world_config = dataclasses.replace(self.world_config, **overrides)
+            self.task.config = self.world_config
         self.level = self.suite.level(level)
         if task not in self.level.tasks:
             raise ValueError(f"task {task!r} is not in level {level}; it belongs to "
@@ -147,7 +154,8 @@ class TabletopEnv(gym.Env):
         if isinstance(act, str):
             return self._finish(Verdict("failure", 0.0, f"invalid action: {act}"), "execution_failure")
         if act.primitive == "pick_place":
-            res = pick_place(self.world, act.pose0, act.pose1, act.rotation, self.on_frame, self.frame_fps)
+            res = pick_place(self.world, act.pose0, act.pose1, act.rotation, self.on_frame, self.frame_fps,
+                             **({"lift": self.task.lift_height} if getattr(self.task, "lift_height", None) else {}))
         else:
             res = push(self.world, act.pose0, act.pose1, self.on_frame, self.frame_fps)
         if not res.ok:

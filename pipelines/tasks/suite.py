@@ -1,27 +1,40 @@
-"""Suites and their levels, read from ``conf/suite/<name>.yaml`` (the one place they are written).
+"""Suites as plug-ins: each is a package ``pipelines/tasks/<suite>/`` with its own level schema.
+
+A suite package registers its tasks (``@register``), fixes their order (``TASK_ORDER``) and
+builds its levels from its config with ``build_levels(cfg, tasks, source)`` (vima: L1-L4 from
+texture pools and held-out lists; ravens: seen / unseen colour splits). ``SCORING`` says whether
+its tables lead with success or with partial credit, ``LEVEL_LABEL`` what a level is called.
+Nothing outside the package names a suite: evaluate, report and dvc.yaml iterate over them.
+
+The config is ``conf/suite/<name>.yaml``; :func:`load_suite` reads that file, and
+:func:`suite_from_config` builds a suite from an already composed config (a stage's
+``cfg.suite``), so Hydra overrides such as ``suite.heldout_textures=[...]`` take effect.
 
 Example:
-    >>> from pipelines.tasks.suite import load_suite
-    >>> s = load_suite("vima")
-    >>> s.level_names()
+    >>> from pipelines.tasks.suite import load_suite, suite_from_config
+    >>> load_suite("vima").level_names()
     ['L1', 'L2', 'L3', 'L4']
-    >>> len(s.level("L1").tasks), len(s.level("L3").tasks), len(s.level("L4").tasks)
-    (13, 12, 4)
-    >>> "letter_r" in s.level("L3").dragged_shapes and "letter_r" not in s.level("L1").dragged_shapes
-    True
+    >>> load_suite("ravens").level_names()
+    ['seen', 'unseen']
+    >>> s = suite_from_config({"name": "vima", "heldout_shapes": ["star"], "heldout_textures": [],
+    ...                        "levels": {"L1": {"shapes": "seen", "texture_pools": ["A", "B"]}}})
+    >>> "star" in s.level("L1").dragged_shapes
+    False
 """
 
 from __future__ import annotations
 
+import importlib
+import json
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
-from omegaconf import OmegaConf
+from omegaconf import DictConfig, OmegaConf
 
-from pipelines.sim import textures as tex
-from pipelines.sim.shapes import shape_names
-from pipelines.tasks.base import Level, task_names
+from pipelines.tasks.base import Level, suite_packages, task_names
 
 CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
 
@@ -32,8 +45,12 @@ class Suite:
 
     name: str
     levels: dict[str, Level]
-    heldout_shapes: tuple[str, ...]
-    heldout_textures: tuple[str, ...]
+    heldout_shapes: tuple[str, ...] = ()
+    heldout_textures: tuple[str, ...] = ()
+    #: "success" (vima: tables of success rates) or "partial_credit" (ravens: mean score first)
+    scoring: str = "success"
+    #: what the suite calls a level in tables ("level" / "split")
+    level_label: str = "level"
 
     def level_names(self) -> list[str]:
         return list(self.levels)
@@ -41,8 +58,8 @@ class Suite:
     def level(self, name: str) -> Level:
         """The level called ``name``; unknown names raise KeyError listing the valid ones."""
         if name not in self.levels:
-            raise KeyError(f"unknown level {name!r} for suite {self.name!r}; valid levels: "
-                           f"{self.level_names()}")
+            raise KeyError(f"unknown {self.level_label} {name!r} for suite {self.name!r}; valid "
+                           f"{self.level_label}s: {self.level_names()}")
         return self.levels[name]
 
     def levels_of(self, task: str) -> list[str]:
@@ -53,59 +70,63 @@ class Suite:
         """Every (task, level) pair of the suite, task-major in registration order."""
         return [(t, lv) for t in task_names(self.name) for lv in self.levels_of(t)]
 
+    @property
+    def task_order(self) -> list[str]:
+        """The suite's declared task order (its benchmark numbering)."""
+        return _declared_tasks(self.name) or task_names(self.name)
+
+
+def _package(name: str):
+    if name not in suite_packages():
+        raise KeyError(f"unknown suite {name!r}; valid suites: {suite_packages()}")
+    return importlib.import_module(f"pipelines.tasks.{name}")
+
 
 def _declared_tasks(suite: str) -> list[str]:
     """The suite package's declared task order (TASK_ORDER), if it has one."""
-    import importlib
-
     try:
-        return list(importlib.import_module(f"pipelines.tasks.{suite}").TASK_ORDER)
-    except (ImportError, AttributeError):
+        return list(_package(suite).TASK_ORDER)
+    except (KeyError, AttributeError):
         return []
 
 
-@lru_cache(maxsize=8)
+def suite_from_config(cfg: Mapping[str, Any] | DictConfig, source: str | None = None) -> Suite:
+    """The suite a (composed) config describes; errors name ``source`` and the bad field."""
+    if isinstance(cfg, DictConfig):
+        cfg = OmegaConf.to_container(cfg, resolve=True)
+    if "name" not in cfg:
+        raise ValueError(f"{source or 'suite config'}: has no `name`")
+    return _build(json.dumps(cfg, sort_keys=True, default=list), source or f"suite config {cfg['name']!r}")
+
+
+@lru_cache(maxsize=32)
+def _build(cfg_json: str, source: str) -> Suite:
+    cfg = json.loads(cfg_json)
+    name = cfg["name"]
+    pkg = _package(name)
+    if not hasattr(pkg, "build_levels"):
+        raise TypeError(f"suite package pipelines.tasks.{name} has no build_levels(cfg, tasks, source)")
+    tasks = _declared_tasks(name) or task_names(name)
+    built = pkg.build_levels(cfg, tasks, source)
+    return Suite(name, built["levels"], tuple(built.get("heldout_shapes", ())),
+                 tuple(built.get("heldout_textures", ())), getattr(pkg, "SCORING", "success"),
+                 getattr(pkg, "LEVEL_LABEL", "level"))
+
+
 def load_suite(name: str = "vima", conf_dir: str | None = None) -> Suite:
-    """Read the suite's level definitions and check every name in them against the catalogues."""
+    """The suite as ``conf/suite/<name>.yaml`` defines it (no overrides)."""
     path = Path(conf_dir or CONF_DIR) / "suite" / f"{name}.yaml"
     if not path.exists():
         valid = sorted(p.stem for p in path.parent.glob("*.yaml"))
         raise KeyError(f"unknown suite {name!r} (no {path}); valid suites: {valid}")
     cfg = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
-    all_tasks = task_names(name)
-    held_s = tuple(cfg.get("heldout_shapes", []))
-    held_t = tuple(cfg.get("heldout_textures", []))
-    for s in held_s:
-        if s not in shape_names():
-            raise ValueError(f"{path}: heldout_shapes names unknown shape {s!r}")
-    for t in held_t:
-        if t not in tex.texture_names():
-            raise ValueError(f"{path}: heldout_textures names unknown texture {t!r}")
-    declared = _declared_tasks(name) or all_tasks
-    for t in cfg.get("l4_tasks", []):
-        if t not in declared:
-            raise ValueError(f"{path}: l4_tasks names unknown task {t!r}; valid: {declared}")
-    l4 = tuple(t for t in cfg.get("l4_tasks", []) if t in all_tasks)
-    seen_t = [t for t in tex.texture_names() if t not in held_t]
-    pools = {"A": tuple(seen_t[0::2]), "B": tuple(seen_t[1::2]), "heldout": held_t}
-    levels = {}
-    for lname, spec in cfg["levels"].items():
-        if spec.get("only_tasks") == "l4":
-            tasks = l4
-        else:
-            excl = set(l4 if spec.get("exclude_tasks") == "l4" else ()) | set(spec.get("also_exclude", []))
-            tasks = tuple(t for t in all_tasks if t not in excl)
-        if spec["shapes"] == "seen":
-            dragged = tuple(s for s in shape_names("dragged") if s not in held_s)
-            base = tuple(s for s in shape_names("base") if s not in held_s)
-        elif spec["shapes"] == "heldout":
-            dragged = tuple(s for s in shape_names("dragged") if s in held_s)
-            base = tuple(s for s in shape_names("base") if s in held_s)
-        else:
-            raise ValueError(f"{path}: level {lname} shapes must be seen or heldout, got {spec['shapes']!r}")
-        pd, pb = spec["texture_pools"]
-        for p in (pd, pb):
-            if p not in pools:
-                raise ValueError(f"{path}: level {lname} texture pool {p!r}; valid: {sorted(pools)}")
-        levels[lname] = Level(lname, tasks, dragged, base, pools[pd], pools[pb], spec.get("description", ""))
-    return Suite(name, levels, held_s, held_t)
+    if cfg.get("name") != name:
+        raise ValueError(f"{path}: name is {cfg.get('name')!r}, expected {name!r}")
+    return suite_from_config(cfg, str(path))
+
+
+def suite_of(cfg: DictConfig) -> Suite:
+    """The suite of a stage's composed config (``cfg.suite``), overrides included."""
+    if "suite" not in cfg:
+        raise ValueError("config has no `suite` group")
+    return suite_from_config(cfg.suite)

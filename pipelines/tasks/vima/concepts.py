@@ -42,6 +42,7 @@ from pipelines.tasks.base import (
     yaw_error,
 )
 from pipelines.tasks.common import choice, distractor_at, move_object, near, place
+from pipelines.tasks.vima.base import VimaTask
 
 ADJECTIVES = ("daxer", "blicker", "modier", "kobar")
 NOUNS = ("dax", "blicket", "wug", "zup")
@@ -178,7 +179,7 @@ def _into_base_verdict(task: Task, state: TaskState, targets: list[int], others:
 
 # ------------------------------------------------------------------------------ 6. novel_adj
 @register
-class NovelAdj(Task):
+class NovelAdj(VimaTask):
     """6. Three "{demo_a} is daxer than {demo_b}." lines define a made-up adjective (taller,
     shorter, lighter or darker; "less" flips it), then "Put the {adv}{adj} {dragged} into the
     {base}."
@@ -223,7 +224,7 @@ class NovelAdj(Task):
 
 # ------------------------------------------------------------------------------ 7. novel_noun
 @register
-class NovelNoun(Task):
+class NovelNoun(VimaTask):
     """7. "This is a dax {obj1}. This is a blicket {obj2}. Put a dax into a blicket."
 
     The made-up nouns name the scene's dragged object and base (their prompt images are those
@@ -258,7 +259,7 @@ class NovelNoun(Task):
 
 # ------------------------------------------------------------------------------ 8. novel_adj_and_noun
 @register
-class NovelAdjAndNoun(Task):
+class NovelAdjAndNoun(VimaTask):
     """8. Tasks 6 and 7 combined: "This is a dax {obj1}. This is a blicket {obj2}." + three
     adjective demo lines + "Put the {adv}{adj} dax into the blicket."
 
@@ -304,7 +305,7 @@ class NovelAdjAndNoun(Task):
 
 # ------------------------------------------------------------------------------ 9. twist
 @register
-class Twist(Task):
+class Twist(VimaTask):
     """9. '"Twist" is defined as rotating an object by a specific angle. For examples: From
     {before_1} to {after_1}. ... Now twist all {texture} objects.'
 
@@ -403,7 +404,7 @@ BIG_BASE = 1.25
 SMALL_DRAGGED = (0.8, 0.95)
 
 
-class _AllIntoBase(Task):
+class _AllIntoBase(VimaTask):
     """Shared judge and oracle of tasks 14 and 15: put the two matching objects into the base."""
 
     pos_threshold = 0.125

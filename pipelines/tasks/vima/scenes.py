@@ -39,7 +39,6 @@ from pipelines.tasks.base import (
     Episode,
     Level,
     PlacementError,
-    Task,
     TaskState,
     Verdict,
     footprint_radius,
@@ -47,6 +46,7 @@ from pipelines.tasks.base import (
     sample_positions,
 )
 from pipelines.tasks.common import choice, distractor_at, move_object, near, pick_objects, place
+from pipelines.tasks.vima.base import VimaTask
 from pipelines.tasks.vima.simple import VisualManipulation
 
 
@@ -143,7 +143,7 @@ class SceneUnderstanding(VisualManipulation):
 
 
 # ------------------------------------------------------------------------------ 4, 5
-class _RearrangeBase(Task):
+class _RearrangeBase(VimaTask):
     """Shared sampler, goal checks and oracle moves of rearrange and rearrange_then_restore.
 
     1-3 dragged objects get goal poses (shown in the scene image, which shows ONLY the dragged
@@ -304,7 +304,7 @@ class RearrangeThenRestore(_RearrangeBase):
 
 # ------------------------------------------------------------------------------ 10
 @register
-class FollowMotion(Task):
+class FollowMotion(VimaTask):
     """10. Follow this motion for {dragged}: {frame1} {frame2} {frame3}.
 
     The dragged object starts on a circle (radius 0.14-0.2 m); the frames show it at three
@@ -391,7 +391,7 @@ STACKABLE = ("block", "shorter_block", "cross", "flower", "heart", "triangle", "
 
 
 @register
-class FollowOrder(Task):
+class FollowOrder(VimaTask):
     """11. Stack objects in this order {frame1} {frame2} {frame3}.
 
     Three stackable dragged objects and one distractor. The stack is built on a free spot of

@@ -35,13 +35,13 @@ from pipelines.tasks.base import (
     AssetSpec,
     Episode,
     Level,
-    Task,
     TaskState,
     Verdict,
     footprint_radius,
     register,
 )
 from pipelines.tasks.common import distractor_at, move_object, near, pick_objects, place
+from pipelines.tasks.vima.base import VimaTask
 
 #: grid cell offset (rows along +x, columns along +y) of each image direction
 DIRECTIONS = {"north": (1, 0), "south": (-1, 0), "west": (0, 1), "east": (0, -1)}
@@ -51,7 +51,7 @@ COL_PITCH = 0.17  # m between columns (y)
 
 
 @register
-class ManipulateOldNeighbor(Task):
+class ManipulateOldNeighbor(VimaTask):
     """16. First put {dragged} into {base} then put the object that was previously at its
     {direction} into the same {base}.
 
@@ -153,7 +153,7 @@ def floor_height(shape: str, scale: float = 1.0, radius: float = 0.03) -> float:
 
 
 @register
-class PickInOrderThenRestore(Task):
+class PickInOrderThenRestore(VimaTask):
     """17. Put {dragged} into {base1} then {base2}. Finally restore it into its original container.
 
     The dragged object starts inside one of three containers (the original, not shown in the

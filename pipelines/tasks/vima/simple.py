@@ -20,17 +20,17 @@ from pipelines.tasks.base import (
     AssetSpec,
     Episode,
     Level,
-    Task,
     TaskState,
     Verdict,
     register,
     yaw_error,
 )
 from pipelines.tasks.common import distractor_at, move_object, near, pick_objects, place
+from pipelines.tasks.vima.base import VimaTask
 
 
 @register
-class VisualManipulation(Task):
+class VisualManipulation(VimaTask):
     """1. Put the {dragged} into the {base}: dragged within 0.1 m of the base."""
 
     name = "visual_manipulation"
@@ -64,7 +64,7 @@ class VisualManipulation(Task):
 
 
 @register
-class Rotate(Task):
+class Rotate(VimaTask):
     """3. Rotate the {dragged} {angle} degrees (counter-clockwise seen from the top camera)."""
 
     name = "rotate"

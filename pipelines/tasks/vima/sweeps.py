@@ -66,8 +66,9 @@ import numpy as np
 
 from pipelines.sim.shapes import get_shape
 from pipelines.sim.world import ObjectInstance, World
-from pipelines.tasks.base import Action, AssetSpec, Episode, Level, PlacementError, Task, TaskState, Verdict, register
+from pipelines.tasks.base import Action, AssetSpec, Episode, Level, PlacementError, TaskState, Verdict, register
 from pipelines.tasks.common import choice
+from pipelines.tasks.vima.base import VimaTask
 
 # ------------------------------------------------------------------------------ geometry
 RECT_SCALE = 1.35
@@ -162,7 +163,7 @@ def footprint(world: World, i: int) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------ the tasks
-class _SweepBase(Task):
+class _SweepBase(VimaTask):
     """Shared sampler, judge and oracle of the two sweep tasks (see the module docstring)."""
 
     end_effector = "spatula"
