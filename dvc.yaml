@@ -89,6 +89,33 @@ stages:
       - reports/data/demos_heldout.json:
           cache: false
 
+  demos_ravens:
+    # oracle demonstrations of the ravens suite (seen split), a LeRobot dataset of their own: the
+    # expert's sub-instruction per frame and per-sub-goal assertions, for the captioner, the reward
+    # and an imitation-learning actor (MultiReAct)
+    cmd: >-
+      python -m pipelines.demos --params params.yaml suite=ravens demos.out_dir=data/demos_ravens
+      demos.metrics=reports/data/demos_ravens.json demos.repo_id=local/ravens_demos demos.levels=[seen]
+      demos.episodes=20
+    deps:
+      - pipelines/demos.py
+      - pipelines/datasets/demos.py
+      - pipelines/datasets/subgoals.py
+      - pipelines/datasets/mcap_log.py
+      - pipelines/config.py
+      - pipelines/tasks
+      - pipelines/sim
+      - conf/suite/ravens.yaml
+    params:
+      - demos
+      - sim
+      - profile
+    outs:
+      - data/demos_ravens
+    metrics:
+      - reports/data/demos_ravens.json:
+          cache: false
+
   pretrain_vision:
     cmd: python -m pipelines.pretrain_vision --params params.yaml
     deps:
@@ -240,43 +267,53 @@ stages:
           cache: false
 
   evaluate:
-    matrix:
-      agent: [oracle, ramp, ramp_no_coarse, ramp_no_rewriter, ramp_no_reorder, ramp_no_ramp]
-    cmd: python -m pipelines.evaluate --params params.yaml agent=${item.agent}
-    deps:
-      - pipelines/evaluate.py
-      - pipelines/config.py
-      - pipelines/agents
-      - pipelines/tasks
-      - pipelines/sim
-      - pipelines/planning
-      - pipelines/perception
-      - codebase
-      - conf/agent/${item.agent}.yaml
-      - conf/suite
-    params:
-      - eval
-      - sim
-      - suite
-      - profile
-      - retrieval
-      - llm
-    outs:
-      - reports/eval/${item.agent}/episodes.parquet
-    metrics:
-      - reports/eval/${item.agent}/metrics.json:
-          cache: false
+    # The evaluation grid: one entry per (suite, agent), named <suite>-<agent>. This list is the only
+    # place the grid is written: the report's deps below and tests/test_dvc.py check against it.
+    # A suite's own config comes from conf/suite/<suite>.yaml (the `suite` group override).
+    foreach:
+      vima-oracle: {suite: vima, agent: oracle}
+      vima-ramp: {suite: vima, agent: ramp}
+      vima-ramp_no_coarse: {suite: vima, agent: ramp_no_coarse}
+      vima-ramp_no_rewriter: {suite: vima, agent: ramp_no_rewriter}
+      vima-ramp_no_reorder: {suite: vima, agent: ramp_no_reorder}
+      vima-ramp_no_ramp: {suite: vima, agent: ramp_no_ramp}
+      ravens-oracle: {suite: ravens, agent: oracle}
+    do:
+      cmd: python -m pipelines.evaluate --params params.yaml suite=${item.suite} agent=${item.agent}
+      deps:
+        - pipelines/evaluate.py
+        - pipelines/config.py
+        - pipelines/agents
+        - pipelines/tasks
+        - pipelines/sim
+        - pipelines/planning
+        - pipelines/perception
+        - codebase
+        - conf/agent/${item.agent}.yaml
+        - conf/suite/${item.suite}.yaml
+      params:
+        - eval
+        - sim
+        - profile
+        - retrieval
+        - llm
+      outs:
+        - reports/eval/${item.suite}/${item.agent}/episodes.parquet
+      metrics:
+        - reports/eval/${item.suite}/${item.agent}/metrics.json:
+            cache: false
 
   report:
     cmd: python -m pipelines.report --params params.yaml
     deps:
       - pipelines/report.py
-      - reports/eval/oracle/episodes.parquet
-      - reports/eval/ramp/episodes.parquet
-      - reports/eval/ramp_no_coarse/episodes.parquet
-      - reports/eval/ramp_no_rewriter/episodes.parquet
-      - reports/eval/ramp_no_reorder/episodes.parquet
-      - reports/eval/ramp_no_ramp/episodes.parquet
+      - reports/eval/vima/oracle/episodes.parquet
+      - reports/eval/vima/ramp/episodes.parquet
+      - reports/eval/vima/ramp_no_coarse/episodes.parquet
+      - reports/eval/vima/ramp_no_rewriter/episodes.parquet
+      - reports/eval/vima/ramp_no_reorder/episodes.parquet
+      - reports/eval/vima/ramp_no_ramp/episodes.parquet
+      - reports/eval/ravens/oracle/episodes.parquet
       - reports/metrics/index.json
     params:
       - report

@@ -3,14 +3,15 @@
 Commands:
     python -m pipelines.bench sim                 # reports/bench/sim.json
     python -m pipelines.bench sim --episodes 20 --cores 0
+    python -m pipelines.bench sim --suites ravens --episodes 10
     python -m pipelines.bench planning            # reports/bench/planning.json
     python -m pipelines.bench data                # reports/bench/data.json
     python -m pipelines.bench models --cores all  # reports/bench/models.json (vision, GCMP, captioner, reward)
     OMP_WAIT_POLICY=ACTIVE python -m pipelines.bench models --cores all --out reports/bench/models_omp_active.json
 
 ``sim`` measures render frames/s per camera (RGB and segmentation), physics steps/s, and oracle
-episodes/s per task, all in one process pinned to one core (``--cores``, a comma list of CPU ids;
-``--cores all`` to not pin). An oracle episode counts everything a user pays for: sampling,
+episodes/s (and mean score) per task of every suite, all in one process pinned to one core
+(``--cores``, a comma list of CPU ids; ``--cores all`` to not pin). An oracle episode counts everything a user pays for: sampling,
 building the MuJoCo model, settling, prompt-asset images, both cameras rendered after every
 action, and the success check.
 
@@ -38,14 +39,16 @@ def _pin(cores: str) -> list[int]:
     return sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
 
 
-def bench_sim(episodes: int, seed_start: int = 300000, tasks: list[str] | None = None) -> dict:
-    """Render, physics and oracle-episode throughput."""
+def bench_sim(episodes: int, seed_start: int = 300000, tasks: list[str] | None = None,
+              suites: list[str] | None = None) -> dict:
+    """Render, physics and oracle-episode throughput, per task of every suite (or the given ones)."""
     import mujoco
     import numpy as np
 
     from pipelines.agents.oracle import OracleAgent
     from pipelines.sim import ObjectInstance, World
     from pipelines.tasks import load_suite, task_names
+    from pipelines.tasks import suites as all_suites
     from pipelines.tasks.env import TabletopEnv
 
     out: dict = {}
@@ -76,29 +79,38 @@ def bench_sim(episodes: int, seed_start: int = 300000, tasks: list[str] | None =
                       "timestep_s": w.config.timestep}
     w.close()
 
-    suite = load_suite("vima")
     agent = OracleAgent()
-    per_task = {}
-    for task in tasks or task_names("vima"):
-        level = suite.levels_of(task)[0]
-        env = TabletopEnv("vima", task, level, segmentation=False, render_assets=True)
-        env.reset(seed=seed_start - 1)  # warm-up (first GL upload, imports)
-        wins, acts = 0, 0
-        t = time.perf_counter()
-        for s in range(seed_start, seed_start + episodes):
-            obs, info = env.reset(seed=s)
-            res = agent.run_episode(env, obs, info)
-            wins += res.success
-            acts += res.steps
-        dt = time.perf_counter() - t
-        env.close()
-        per_task[task] = {"level": level, "episodes": episodes, "episodes_per_s": round(episodes / dt, 2),
-                          "actions_per_episode": round(acts / episodes, 2),
-                          "success_rate": round(wins / episodes, 3)}
-        print(f"  {task:28s} {per_task[task]['episodes_per_s']:7.2f} ep/s", file=sys.stderr)
-    out["oracle"] = {"observation": "rgb top + front after every action, prompt assets at reset",
-                     "tasks": per_task,
-                     "mean_episodes_per_s": round(float(np.mean([v["episodes_per_s"] for v in per_task.values()])), 2)}
+    out["oracle"] = {"observation": "rgb top + front after every action, prompt assets at reset"}
+    for suite_name in suites or all_suites():
+        suite = load_suite(suite_name)
+        names = [t for t in task_names(suite_name) if not tasks or t in tasks]
+        if not names:
+            continue
+        per_task = {}
+        for task in names:
+            level = suite.levels_of(task)[0]
+            env = TabletopEnv(suite, task, level, segmentation=False, render_assets=True)
+            env.reset(seed=seed_start - 1)  # warm-up (first GL upload, imports)
+            wins, acts, score = 0, 0, 0.0
+            t = time.perf_counter()
+            for s in range(seed_start, seed_start + episodes):
+                obs, info = env.reset(seed=s)
+                res = agent.run_episode(env, obs, info)
+                wins += res.success
+                acts += res.steps
+                score += res.score
+            dt = time.perf_counter() - t
+            settings = {k: v for k, v in (getattr(env.task, "world_overrides", {}) or {}).items()}
+            env.close()
+            per_task[task] = {"level": level, "episodes": episodes, "episodes_per_s": round(episodes / dt, 2),
+                              "actions_per_episode": round(acts / episodes, 2),
+                              "success_rate": round(wins / episodes, 3), "mean_score": round(score / episodes, 3),
+                              "objects": len(env.episode.objects), "world_overrides": settings}
+            print(f"  {suite_name}/{task:28s} {per_task[task]['episodes_per_s']:7.2f} ep/s", file=sys.stderr)
+        out["oracle"][suite_name] = {
+            "tasks": per_task,
+            "mean_episodes_per_s": round(float(np.mean([v["episodes_per_s"] for v in per_task.values()])), 2),
+            "min_episodes_per_s": round(float(min(v["episodes_per_s"] for v in per_task.values())), 2)}
     return out
 
 
@@ -153,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("what", choices=["sim", "planning", "data", "models"])
     ap.add_argument("--episodes", type=int, default=20, help="oracle episodes per task (sim)")
     ap.add_argument("--tasks", default="", help="comma list of tasks (sim; default all)")
+    ap.add_argument("--suites", default="", help="comma list of suites (sim; default all)")
     ap.add_argument("--cores", default="0", help="CPU ids to pin to, or 'all' (default: one core, 0)")
     ap.add_argument("--out", default="", help="JSON path (default reports/bench/<what>.json)")
     args = ap.parse_args(argv)
@@ -166,7 +179,8 @@ def main(argv: list[str] | None = None) -> int:
 
         result = {"benchmark": "sim", **meta, "mujoco": mujoco.__version__,
                   "gl": os.environ.get("MUJOCO_GL"),
-                  **bench_sim(args.episodes, tasks=[t for t in args.tasks.split(",") if t] or None)}
+                  **bench_sim(args.episodes, tasks=[t for t in args.tasks.split(",") if t] or None,
+                              suites=[t for t in args.suites.split(",") if t] or None)}
     elif args.what == "planning":
         result = {"benchmark": "planning", **meta, **bench_planning()}
     elif args.what == "models":
