@@ -11,9 +11,9 @@ Commands:
 
 ``sim`` measures render frames/s per camera (RGB and segmentation), physics steps/s, and oracle
 episodes/s (and mean score) per task of every suite, all in one process pinned to one core
-(``--cores``, a comma list of CPU ids; ``--cores all`` to not pin). An oracle episode counts everything a user pays for: sampling,
-building the MuJoCo model, settling, prompt-asset images, both cameras rendered after every
-action, and the success check.
+(``--cores``, a comma list of CPU ids; ``--cores all`` to not pin). An oracle episode counts
+everything a user pays for: sampling, building the MuJoCo model, settling, prompt-asset images,
+both cameras rendered after every action, and the success check.
 
 ``models`` times training steps (samples/s) and single-query inference (ms) of the vision tower,
 GCMP, the captioner and the reward at their configured sizes, with the trained weights under
