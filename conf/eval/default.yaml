@@ -1,5 +1,5 @@
 # Evaluation grid and sharding. A shard is any (tasks, levels, seed range) selection; shards
-# write reports/eval/<agent>/shards/<shard>.parquet and `eval.merge=true` combines them.
+# write reports/eval/<suite>/<agent>/shards/<shard>.parquet and `eval.merge=true` combines them.
 episodes: 10          # seeds per task and level (paper: 100)
 seed_start: 100000    # evaluation seeds start here; dataset stages use seeds below it
 tasks: all            # "all" or a list of task names

@@ -1,8 +1,8 @@
-# Paper-style tables and figures from reports/eval/*.
+# Paper-style tables and figures from reports/eval/<suite>/<agent>/ (every suite found there).
 eval_root: reports/eval
 tables_dir: reports/tables
 figures_dir: reports/figures/eval
 summary: reports/metrics/report.json   # per-agent level averages (dvc metrics)
 index_metrics: reports/metrics/index.json   # retrieval accuracy -> reports/tables/retrieval.md
-agents: all           # "all" or a list of agent names found under eval_root
+agents: all           # "all" or a list of agent names found under eval_root/<suite>/
 ci_level: 0.95        # Wilson interval

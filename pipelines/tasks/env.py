@@ -246,15 +246,22 @@ class TabletopEnv(gym.Env):
 
 
 def register_envs() -> list[str]:
-    """Register ``<suite>/<task>-v0`` for every task of every suite; returns the ids."""
+    """Register ``<suite>/<task>-v0`` for every task of every suite; returns the ids.
+
+    A task whose name has underscores is also registered under its hyphenated (CLIPort-style) name,
+    e.g. ``ravens/stack-block-pyramid-v0`` beside ``ravens/stack_block_pyramid-v0``; only the
+    first form is returned.
+    """
     from pipelines.tasks.base import suites, task_names
 
     ids = []
     for suite in suites():
         for task in task_names(suite):
-            env_id = f"{suite}/{task}-v0"
-            if env_id not in gym.registry:
-                gym.register(id=env_id, entry_point="pipelines.tasks.env:TabletopEnv",
-                             kwargs={"suite": suite, "task": task}, disable_env_checker=True)
-            ids.append(env_id)
+            for k, name in enumerate(dict.fromkeys([task, task.replace("_", "-")])):
+                env_id = f"{suite}/{name}-v0"
+                if env_id not in gym.registry:
+                    gym.register(id=env_id, entry_point="pipelines.tasks.env:TabletopEnv",
+                                 kwargs={"suite": suite, "task": task}, disable_env_checker=True)
+                if k == 0:
+                    ids.append(env_id)
     return ids

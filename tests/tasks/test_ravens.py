@@ -30,6 +30,9 @@ def test_the_seven_tasks_and_two_splits_are_registered():
     assert {"orange", "purple", "pink", "white"} <= set(SUITE.level("unseen").dragged_textures)
     for t in TASKS:
         assert f"ravens/{t}-v0" in gym.registry
+    env = gym.make("ravens/stack-block-pyramid-v0", level="seen")  # CLIPort's spelling works too
+    assert env.unwrapped.task.name == "stack_block_pyramid"
+    env.close()
 
 
 @pytest.mark.parametrize("task", TASKS)
