@@ -179,3 +179,25 @@ def test_oracle_scores_at_least_099_over_20_seeds_per_split(task):
         scores = [OracleAgent().run_episode(env, *env.reset(seed=s)).score for s in range(100000, 100020)]
         env.close()
         assert np.mean(scores) >= 0.99, (task, split, scores)
+
+
+def test_demos_stage_records_ravens_into_its_own_lerobot_dataset(tmp_path):
+    from pipelines import demos
+    from pipelines.config import compose
+    from pipelines.datasets.demos import load_demos
+
+    out = tmp_path / "demos_ravens"
+    m = demos.run(compose(["suite=ravens", "demos.episodes=1", "demos.tasks=[towers_of_hanoi,put_block_in_bowl]",
+                           "demos.levels=[unseen]", f"demos.out_dir={out}", f"demos.metrics={tmp_path / 'm.json'}",
+                           "demos.repo_id=local/ravens_demos", "demos.mcap_per_task=0"]))
+    assert m["suite"] == "ravens" and m["episodes"] == 2 and m["oracle_success_rate"] == 1.0
+    ds, side = load_demos(out / "lerobot", repo_id="local/ravens_demos")
+    hanoi = next(e for e in side if e["task"] == "towers_of_hanoi")
+    assert hanoi["instruction"].startswith("move the tower from the") and hanoi["level"] == "unseen"
+    subs = hanoi["sub_instructions"]
+    assert len(subs) == 7 and all(s["text"].startswith("move the ") and s["text"].endswith(" peg") for s in subs)
+    # the per-frame task is the sub-instruction being carried out, in the plan's order
+    frames = [ds[k] for k in range(len(ds))]
+    tasks = [f["task"] for f in frames if int(f["episode_index"]) == hanoi["episode_index"]]
+    order = [t for k, t in enumerate(tasks) if k == 0 or t != tasks[k - 1]]
+    assert order == [s["text"] for s in subs]

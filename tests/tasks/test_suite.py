@@ -149,3 +149,29 @@ def test_prompt_assets_are_images_of_the_right_objects():
     assert (np.abs(img.astype(int) - img[0, 0].astype(int)).sum(axis=2) > 60).any()
     # and the scene is restored afterwards
     assert np.allclose(env.world.poses(), env.state.initial_poses, atol=1e-6)
+
+
+def test_a_task_must_name_its_suite():
+    """No task joins a suite by default: registering one without `suite` fails and names the class."""
+    from pipelines.tasks import Task, register
+
+    class Nameless(Task):
+        name = "nameless"
+
+    with pytest.raises(ValueError, match="Nameless must set both `suite` and `name`"):
+        register(Nameless)
+    assert "nameless" not in task_names("vima")
+
+
+def test_every_suite_package_builds_its_levels_from_config():
+    from pipelines.tasks import suites
+    from pipelines.tasks.suite import suite_from_config
+
+    assert suites() == ["ravens", "vima"]
+    assert load_suite("ravens").level_label == "split" and SUITE.level_label == "level"
+    with pytest.raises(KeyError, match="valid suites"):
+        suite_from_config({"name": "nope"})
+    with pytest.raises(ValueError, match="heldout_shapes names unknown shape 'blob'"):
+        suite_from_config({"name": "vima", "heldout_shapes": ["blob"], "levels": {}})
+    with pytest.raises(ValueError, match="no splits defined"):
+        suite_from_config({"name": "ravens"})
