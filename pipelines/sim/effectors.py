@@ -5,7 +5,9 @@ until it touches a surface (a ray cast down over the cup's disc), turns suction 
 is there, lifts 0.3 m, moves above the place point while turning by ``rotation``, descends until
 the carried object touches what is below it, releases, and physics settles the scene. The
 carried object follows the cup rigidly (ideal suction), so transport is kinematic; everything
-else - resting, stacking, falling into a bowl, pushing - is simulated.
+else - resting, stacking, falling into a bowl, pushing - is simulated. A tethered object (a
+rope's bead, ``World.tethered``) is carried through the physics instead, step by step at
+``DRAG_SPEED``, so that the rest of its rope follows.
 
 Push: the spatula (a 10 cm blade, perpendicular to the motion) is lowered at ``start`` and
 driven to ``end`` through the physics, pushing what it meets.
@@ -42,6 +44,7 @@ SUCTION_RADIUS = 0.012
 LIFT_HEIGHT = 0.3
 CUP_SPEED = 1.0  # m/s of the kinematic suction motion (sets how many video frames a move has)
 PUSH_SPEED = 0.25  # m/s of the spatula
+DRAG_SPEED = 0.5  # m/s of the suction cup carrying a tethered object (a rope's bead) through the physics
 SPATULA_HALF_HEIGHT = 0.02
 LANDING_GRID = 10  # rays per side over the carried object's footprint to find where it lands
 
@@ -171,7 +174,9 @@ def pick_place(world: World, pick: Sequence[float], place: Sequence[float], rota
         d.qvel[world._dadr[i]:world._dadr[i] + 6] = 0
 
     lifted = touch + [0, 0, lift]
-    _move_cup(world, motion, touch, lifted, "lift", carry=lambda p, f: carry(p, 0.0))
+    # a tethered object (a rope's bead) drags the rest of its chain: carried through the physics
+    move = _drag_cup if world.tethered(i) else _move_cup
+    move(world, motion, touch, lifted, "lift", carry=lambda p, f: carry(p, 0.0))
     # the carried object's lowest point relative to the cup tip, after turning
     carry(lifted, rot)
     mujoco.mj_forward(m, d)
@@ -191,9 +196,8 @@ def pick_place(world: World, pick: Sequence[float], place: Sequence[float], rota
             z, _ = world.ray_down(x, y, exclude_body=body)
             land = max(land, z)
     drop = np.array([p1[0], p1[1], land - below + 0.002])
-    _move_cup(world, motion, lifted, target_tip, "move",
-              carry=lambda p, f: carry(p, rot * f))
-    _move_cup(world, motion, target_tip, drop, "place", carry=lambda p, f: carry(p, rot))
+    move(world, motion, lifted, target_tip, "move", carry=lambda p, f: carry(p, rot * f))
+    move(world, motion, target_tip, drop, "place", carry=lambda p, f: carry(p, rot))
     world.held = None
     _move_cup(world, motion, drop, drop + [0, 0, lift], "retreat", settle_each=True)
     world.settle()
@@ -229,6 +233,27 @@ def _move_cup(world: World, motion: _Motion, a: np.ndarray, b: np.ndarray, phase
         motion.advance(duration / n, phase)
     if carry is not None:
         mujoco.mj_forward(world.model, d)
+
+
+def _drag_cup(world: World, motion: _Motion, a: np.ndarray, b: np.ndarray, phase: str,
+              carry: Callable[[np.ndarray, float], None]) -> None:
+    """Move the cup and its carried object from a to b at ``DRAG_SPEED``, one physics step at a
+    time: the object is placed kinematically (moving at the cup's velocity) before every step, so
+    what is tethered to it follows through the simulation."""
+    d, i = world.data, world.held
+    dt = world.config.timestep
+    dist = float(np.linalg.norm(b - a))
+    n = max(1, int(math.ceil(dist / DRAG_SPEED / dt)))
+    vel = (b - a) / (n * dt)
+    for k in range(1, n + 1):
+        p = a + (b - a) * (k / n)
+        d.mocap_pos[world.suction_mocap] = p
+        carry(p, k / n)
+        d.qvel[world._dadr[i]:world._dadr[i] + 3] = vel
+        world.step(1)
+        motion.advance(dt, phase)
+    carry(b, 1.0)
+    mujoco.mj_forward(world.model, d)
 
 
 def _park_cup(world: World) -> None:

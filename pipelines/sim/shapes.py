@@ -325,8 +325,9 @@ def _three_sided_square(s: float) -> list[Part]:
 
 
 def _bead(s: float) -> list[Part]:
-    # one link of a rope (beads are chained by the world's tethers)
-    return [_cyl(0.008 * s, 0.008 * s)]
+    # one link of a rope (beads are chained by the world's tethers): a flat pellet, so that a
+    # pull at its mid-height (where the tethers join it) slides it instead of rolling it over
+    return [_cyl(0.008 * s, 0.004 * s)]
 
 
 def _entry(name: str, display: str, kind: str, extent: tuple[float, float, float], symmetry: float,
@@ -384,7 +385,7 @@ SHAPES: dict[str, Shape] = {s.name: s for s in [
     _entry("zone", "zone", "special", (0.15, 0.15, 0.002), 90.0, None, _zone),
     _entry("three_sided_square", "three-sided square", "special", (0.18, 0.18, 0.002), 360.0, None,
            _three_sided_square),
-    _entry("bead", "bead", "special", (0.016, 0.016, 0.016), 0.0, "round", _bead),
+    _entry("bead", "bead", "special", (0.016, 0.016, 0.008), 0.0, "round", _bead),
 ]}
 # a kit hole for every dragged shape (assembling-kits)
 SHAPES.update({f"hole_{n}": _entry(f"hole_{n}", f"{s.display} hole", "special", (s.extent[0], s.extent[1], 0.004),

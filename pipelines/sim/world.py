@@ -2,7 +2,8 @@
 
 The world knows shapes, textures, poses, cameras and physics; it knows no task. Each object is
 a free body whose origin is the centre of its footprint at its bottom; ``pose(i)`` is
-(x, y, z, yaw). Robot motions live in :mod:`pipelines.sim.effectors`.
+(x, y, z, yaw). Objects may be chained into a rope by ``meta[TETHER]`` (ball joints between
+consecutive links). Robot motions live in :mod:`pipelines.sim.effectors`.
 
 Example:
     >>> from pipelines.sim.world import World, ObjectInstance
@@ -35,6 +36,15 @@ MARK_GROUP = 3  # geom group of visual-only marks (the sweep line): rays ignore 
 TOOL_GROUP = 4  # suction cup and spatula geoms
 SUCTION_PARK = (-0.3, 0.0, 0.8)  # out of both cameras' views between motions
 SPATULA_PARK = (-0.5, 0.0, 0.5)
+#: ``ObjectInstance.meta`` key that chains objects into a rope: ``meta[TETHER] = (chain, link)``.
+#: The objects of one chain, in link order, are joined pairwise by a ball joint (an equality
+#: ``connect``) half way between their centres as spawned. A (chain, link) pair survives the
+#: samplers' object shuffles, unlike an object index.
+TETHER = "tether"
+TETHER_SOLREF = "0.01 1"  # stiffer than MuJoCo's default 0.02 s: a dragged rope hardly stretches
+#: added inertia (kg m^2 on the angular, kg on the linear dofs) of a tethered link: a rope's bead
+#: (under a gram) has ~5e-9 kg m^2, so little that a tether pulling at its rim spins it unstably
+TETHER_ARMATURE = 1e-7
 
 
 @dataclass(frozen=True)
@@ -108,6 +118,27 @@ def storage_xy(i: int) -> tuple[float, float]:
     return (-3.0 - 0.4 * (i % 10), -3.0 + 0.4 * (i // 10))
 
 
+def tether_pairs(objects: list[ObjectInstance]) -> list[tuple[int, int]]:
+    """(previous, next) object indices of every tether: consecutive links of each chain."""
+    chains: dict[str, list[tuple[int, int]]] = {}
+    for i, o in enumerate(objects):
+        if TETHER in o.meta:
+            chain, link = o.meta[TETHER]
+            chains.setdefault(str(chain), []).append((int(link), i))
+    pairs = []
+    for chain, links in sorted(chains.items()):
+        links.sort()
+        if len({k for k, _ in links}) != len(links):
+            raise ValueError(f"tether chain {chain!r} has repeated links: {[k for k, _ in links]}")
+        pairs += [(a, b) for (_, a), (_, b) in zip(links[:-1], links[1:], strict=True)]
+    return pairs
+
+
+def _centre(o: ObjectInstance) -> np.ndarray:
+    """The middle of an object's bounding box as spawned (table frame)."""
+    return np.array([o.x, o.y, o.z + 1e-4 + get_shape(o.shape).extent[2] * o.scale / 2])
+
+
 def _fmt(v) -> str:
     return " ".join(f"{float(x):.6g}" for x in np.ravel(v))
 
@@ -148,6 +179,7 @@ class World:
         names = [o.name for o in self.objects]
         if len(set(names)) != len(names):
             raise ValueError(f"object names must be unique, got {names}")
+        self.tethers = tether_pairs(self.objects)
         self.xml, self.assets = self._mjcf()
         self.model = mujoco.MjModel.from_xml_string(self.xml, self.assets)
         self.data = mujoco.MjData(self.model)
@@ -197,7 +229,7 @@ class World:
                                  f'euler="{euler}" material="mat_{o.texture}"{extra}/>')
             x, y, z = (o.x, o.y, o.z) if not o.meta.get("asset_only") else (*storage_xy(i), 0.0)
             bodies.append(f'<body name="{o.name}" pos="{x:.6g} {y:.6g} {z + 1e-4:.6g}" '
-                          f'euler="0 0 {o.yaw:.6g}"><freejoint name="{o.name}"/>'
+                          f'euler="0 0 {o.yaw:.6g}">{self._joint_xml(i)}'
                           + "".join(geoms) + "</body>")
         cx, cy = c.workspace_centre
         top_pos = np.array([cx, cy, c.top_camera_height])
@@ -233,13 +265,39 @@ class World:
       <geom type="box" size="0.004 0.05 0.02" pos="0 0 0.02" rgba="0.25 0.25 0.3 1" group="{TOOL_GROUP}" friction="0.3 0.005 0.0001"/>
     </body>
     {"".join(bodies)}
-  </worldbody>
+  </worldbody>{self._equality_xml()}
 </mujoco>"""
         return xml, assets
+
+    def _joint_xml(self, i: int) -> str:
+        """Object ``i``'s free joint; a tethered link's carries ``TETHER_ARMATURE``."""
+        name = self.objects[i].name
+        if not self.tethered(i):
+            return f'<freejoint name="{name}"/>'
+        return f'<joint type="free" name="{name}" armature="{TETHER_ARMATURE}"/>'
+
+    def _equality_xml(self) -> str:
+        """The tethers' ``connect`` constraints (empty without tethers: the MJCF stays as it was)."""
+        if not self.tethers:
+            return ""
+        rows = []
+        for a, b in self.tethers:
+            oa, ob = self.objects[a], self.objects[b]
+            mid = (_centre(oa) + _centre(ob)) / 2
+            c, s = math.cos(oa.yaw), math.sin(oa.yaw)
+            d = mid - [oa.x, oa.y, oa.z + 1e-4]  # from body a's origin as spawned, in its frame
+            anchor = [c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]]
+            rows.append(f'<connect body1="{oa.name}" body2="{ob.name}" anchor="{_fmt(anchor)}" '
+                        f'solref="{TETHER_SOLREF}"/>')
+        return "\n  <equality>" + "".join(rows) + "</equality>"
 
     # ------------------------------------------------------------------ state
     def __len__(self) -> int:
         return len(self.objects)
+
+    def tethered(self, i: int) -> bool:
+        """Whether object ``i`` is a link of a tether chain (a rope's bead)."""
+        return any(i in pair for pair in self.tethers)
 
     def body_id(self, i: int) -> int:
         """MuJoCo body id of object ``i``."""
