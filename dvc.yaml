@@ -294,6 +294,7 @@ stages:
       params:
         - eval
         - sim
+        - suite  # the suite params.yaml holds (vima, with any -S override); others come from their file
         - profile
         - retrieval
         - llm

@@ -5,7 +5,8 @@ Two ways in, one config:
   compose API (no output folders, no change of working directory: both would fight DVC);
 - under DVC: ``python -m pipelines.<stage> --params params.yaml [group=option key=value]`` reads the
   composed config that DVC keeps in params.yaml (``dvc exp run -S`` recomposes it with Hydra),
-  then applies the given overrides (a group option loads ``conf/<group>/<option>.yaml``).
+  then applies the given overrides (a group option loads ``conf/<group>/<option>.yaml``, unless
+  params.yaml already holds that option: then its composed values, overrides included, stay).
 
 ``python -m pipelines.config [overrides] > params.yaml`` regenerates params.yaml; a test keeps
 it in sync with conf/.
@@ -60,7 +61,11 @@ def load_params(path: str | Path, overrides: Sequence[str] = ()) -> DictConfig:
             if not group_file.exists():
                 valid = sorted(f.stem for f in (CONF_DIR / key).glob("*.yaml"))
                 raise ValueError(f"unknown option {value!r} for config group {key!r}; valid: {valid}")
-            cfg[key] = OmegaConf.load(group_file)
+            # the option params.yaml already holds keeps its composed values (with any
+            # `dvc exp run -S group.key=...` override); another option is loaded from its file
+            held = cfg.get(key)
+            if not (isinstance(held, DictConfig) and held.get("name") == value):
+                cfg[key] = OmegaConf.load(group_file)
         else:
             OmegaConf.update(cfg, key, OmegaConf.create({"v": _yaml_value(value)}).v, force_add=False)
     cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))

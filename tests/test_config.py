@@ -88,3 +88,14 @@ def test_model_configs_of_every_experiment_validate(experiment):
     assert len(built) >= 4
     if experiment == "smoke":
         assert all(t.max_steps <= 10 for t in built)
+
+
+def test_params_group_option_keeps_its_overrides(tmp_path: Path):
+    """`--params params.yaml suite=vima` keeps params' (overridden) vima suite; another suite loads its file."""
+    p = tmp_path / "params.yaml"
+    cfg = compose(["suite.heldout_textures=[granite]"])
+    p.write_text(OmegaConf.to_yaml(cfg))
+    same = load_params(p, ["suite=vima"])
+    assert list(same.suite.heldout_textures) == ["granite"]
+    other = load_params(p, ["suite=ravens"])
+    assert other.suite.name == "ravens" and "splits" in other.suite
