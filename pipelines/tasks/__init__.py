@@ -1,11 +1,13 @@
 """Task suites: samplers, success rules, oracles, levels, and their gymnasium environments.
 
+Each sub-package is one suite (``vima``: 17 VIMA-Bench tasks at levels L1-L4; ``ravens``: 7
+CLIPort tasks with partial credit, splits seen / unseen); see :mod:`pipelines.tasks.suite`.
 Importing the package registers every task and one gymnasium id per task, ``<suite>/<task>-v0``.
 
 Example:
-    >>> from pipelines.tasks import task_names, load_suite
-    >>> len(task_names("vima"))
-    17
+    >>> from pipelines.tasks import suites, task_names, load_suite
+    >>> suites(), len(task_names("vima")), len(task_names("ravens"))
+    (['ravens', 'vima'], 17, 7)
     >>> load_suite("vima").level("L4").tasks
     ('sweep_without_touching', 'novel_adj_and_noun', 'follow_motion', 'same_texture')
 """
