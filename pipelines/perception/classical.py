@@ -30,14 +30,13 @@ Example:
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
 from pipelines.perception.base import Detection, PerceptionContext
-from pipelines.perception.ground_truth import _shape_phrases, _texture_phrases, normalise
+from pipelines.perception.ground_truth import _shape_phrases, _texture_phrases, normalise, phrase_pattern
 from pipelines.sim import textures as tex
 from pipelines.sim.shapes import SHAPES
 
@@ -188,7 +187,7 @@ class HeadPhrase:
 def _first(text: str, phrases) -> tuple[int, str, object] | None:
     best = None
     for phrase, value in phrases:
-        m = re.search(rf"(^| ){re.escape(phrase)}( |$)", text)
+        m = phrase_pattern(phrase).search(text) if phrase in text else None
         if m:
             key = (m.start(), -len(phrase))
             if best is None or key < best[0]:

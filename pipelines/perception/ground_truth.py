@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache, lru_cache
 
 import numpy as np
 
@@ -91,10 +91,19 @@ class ParsedQuery:
         return not self.unknown and bool(self.textures or self.shapes or self.everything)
 
 
+@cache
+def phrase_pattern(phrase: str) -> re.Pattern:
+    """The compiled whole-word pattern of a catalogue phrase (compiled once: the catalogue has more
+    phrases than ``re``'s own cache holds, and recompiling them made every query cost ~0.2 s)."""
+    return re.compile(rf"(^| ){re.escape(phrase)}( |$)")
+
+
 def _take(text: str, phrase: str) -> tuple[str, bool]:
-    pattern = rf"(^| ){re.escape(phrase)}( |$)"
-    if re.search(pattern, text):
-        return " ".join(re.sub(pattern, " ", text, count=1).split()), True
+    if phrase not in text:  # most phrases: no regex at all
+        return text, False
+    pattern = phrase_pattern(phrase)
+    if pattern.search(text):
+        return " ".join(pattern.sub(" ", text, count=1).split()), True
     return text, False
 
 
