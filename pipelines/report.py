@@ -213,7 +213,7 @@ def render_run(df: pd.DataFrame, suite_name: str, agent: str, meta: dict, rc: Di
            ci_table(df, float(rc.ci_level), order, partial, label))
     heatmap(headline, figures / f"{stem}.png", f"{agent} on {suite_name} ({profile}, {int(n.min())} ep/cell)",
             numbered, "mean score x100" if partial else "success %")
-    entry = {"suite": suite_name, "scoring": suite.scoring,
+    entry = {"suite": suite_name, "scoring": suite.scoring, "level_label": label,
              "level_avg": {lv: round(float(v), 2) for lv, v in success["Avg"].items()},
              "episodes": int(len(df)), "description": meta.get("agent_description", {"agent": agent})}
     if partial:
@@ -264,7 +264,8 @@ def agents_table(suites: dict) -> str:
         partial = any(a.get("scoring") == "partial_credit" for a in agents.values())
         levels = list(dict.fromkeys(lv for a in agents.values() for lv in a["level_avg"]))
         what = "mean score x100 (success %)" if partial else "success rate (%)"
-        out += [f"**Average {what} per level, all agents (suite {suite_name}).**", "",
+        label = next(iter(agents.values())).get("level_label", "level")
+        out += [f"**Average {what} per {label}, all agents (suite {suite_name}).**", "",
                 "| agent | " + " | ".join(levels) + " | episodes | backend | perceptor |",
                 "|---|" + "---:|" * len(levels) + "---:|---|---|"]
         for name, a in agents.items():

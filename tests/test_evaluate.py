@@ -121,7 +121,7 @@ def test_suites_write_apart_and_report_keys_by_suite_and_agent(tmp_path):
     ci = (tmp_path / "t" / "ravens_oracle_ci.md").read_text()
     assert "| towers_of_hanoi | seen | 1 | 100.0 |" in ci
     agents = (tmp_path / "t" / "agents.md").read_text()
-    assert "suite vima" in agents and "suite ravens" in agents
+    assert "per level, all agents (suite vima)" in agents and "per split, all agents (suite ravens)" in agents
     assert "| oracle | 100.0 (100.0) | 100.0 (100.0) |" in agents
 
 
