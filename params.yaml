@@ -89,6 +89,12 @@ eval:
   log_mcap: false
   segmentation: false
   render_assets: true
+  workers: auto
+  limits:
+    wall_s: 60
+    cpu_s: 60
+    memory_mb: 4096
+  resume: true
 report:
   eval_root: reports/eval
   tables_dir: reports/tables

@@ -94,6 +94,9 @@ def validate(cfg: DictConfig) -> None:
         ev = cfg.eval
         if not isinstance(ev.episodes, int) or ev.episodes < 1:
             raise ValueError(f"eval.episodes must be a positive integer, got {ev.episodes!r}")
+        w = ev.get("workers", 0)
+        if not (w in (None, "auto") or (isinstance(w, int) and not isinstance(w, bool) and w >= 0)):
+            raise ValueError(f"eval.workers must be 'auto' or an integer >= 0, got {w!r}")
         if not isinstance(ev.seed_start, int) or ev.seed_start < 0:
             raise ValueError(f"eval.seed_start must be a non-negative integer, got {ev.seed_start!r}")
         if "suite" in cfg:

@@ -7,8 +7,15 @@ schema) to ``reports/eval/<suite>/<agent>/episodes.parquet`` and
 "mean_score": y, "tasks": {task: {level: {"success_rate", "mean_score", "episodes"}}}}``
 (``mean_score`` is the suite's partial credit in [0, 1]; vima's is 1 on success, else 0 or
 the task's partial credit).
-A crash inside one episode becomes that episode's failure (outcome ``execution_failure``,
-reason ``crash: ...``) and the run goes on.
+
+Isolation (``eval.workers``, default: one worker process per core; 0 = in this process): every
+episode runs in a worker that is killed past ``eval.limits`` (wall clock -> ``timeout``; CPU
+seconds or resident memory -> ``budget_exceeded``); an exception or a dead worker is
+``crashed``; an LLM endpoint that still fails after its retries is ``llm_error``, an
+infrastructure fault that success rates leave out and tables count apart. The rows are the same,
+in the same order, for any number of workers. Resume (``eval.resume``): rows are appended to
+``.rows-*.jsonl`` beside the outputs as episodes finish; rerunning the same config and code skips
+what is done and retries only ``llm_error`` episodes.
 
 Sharding: any selection of tasks, levels and a seed range is a shard; with ``eval.shard=NAME``
 its rows go to ``reports/eval/<suite>/<agent>/shards/NAME.parquet`` and ``eval.merge=true`` merges all
@@ -21,12 +28,13 @@ Commands:
     python -m pipelines.evaluate eval.shard=a eval.seed_start=100000 eval.episodes=50
     python -m pipelines.evaluate eval.shard=b eval.seed_start=100050 eval.episodes=50
     python -m pipelines.evaluate eval.merge=true
+    python -m pipelines.evaluate eval.workers=2 eval.limits.wall_s=30   # 2 processes, 30 s per episode
 
 Example:
     >>> from pipelines.config import compose
     >>> import tempfile
     >>> out = tempfile.mkdtemp()
-    >>> m = run(compose(["eval.episodes=1", "eval.tasks=[rotate]", "eval.levels=[L1]",
+    >>> m = run(compose(["eval.episodes=1", "eval.tasks=[rotate]", "eval.levels=[L1]", "eval.workers=0",
     ...                  f"eval.out_root={out}"]))
     >>> m["tasks"]["rotate"]["L1"]
     {'success_rate': 1.0, 'mean_score': 1.0, 'episodes': 1}
@@ -39,8 +47,6 @@ import json
 import logging
 import os
 import sys
-import time
-import traceback
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -49,11 +55,12 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from pipelines.config import ROOT, stage_main, world_config
+from pipelines.evaluation import episode
+from pipelines.evaluation.episode import INFRA_OUTCOMES
 
 log = logging.getLogger("pipelines.evaluate")
 
-COLUMNS = ["suite", "task", "level", "seed", "agent", "success", "score", "steps", "outcome",
-           "wall_time_s", "program_hash", "reason", "horizon", "prompt"]
+COLUMNS = episode.COLUMNS
 
 
 def selection(cfg: DictConfig) -> list[tuple[str, str, int]]:
@@ -72,70 +79,97 @@ def _list(x) -> list:
     return [x] if isinstance(x, str) else list(x)
 
 
-def run_episodes(cfg: DictConfig, triples: Sequence[tuple[str, str, int]], agent=None) -> pd.DataFrame:
-    """Run the agent on each (task, level, seed); one row per episode, crashes included."""
-    from pipelines.agents import make_agent
-    from pipelines.datasets.mcap_log import McapRecorder, episode_log_path
-    from pipelines.tasks.env import TabletopEnv
+def n_workers(cfg: DictConfig) -> int:
+    """``eval.workers``: "auto" = the machine's cores, 0 = episodes in this process (no isolation)."""
+    w = cfg.eval.get("workers", 0)
+    if w in (None, "auto"):
+        return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+    if not isinstance(w, int) or w < 0:
+        raise ValueError(f"eval.workers must be 'auto' or an integer >= 0, got {w!r}")
+    return w
+
+
+def limits(cfg: DictConfig):
+    """The per-episode worker limits of ``eval.limits``."""
+    from pipelines.evaluation.pool import Limits
+
+    lim = OmegaConf.to_container(cfg.eval.get("limits") or OmegaConf.create({}))
+    try:
+        return Limits(**lim)
+    except TypeError as exc:
+        raise ValueError(f"eval.limits: {exc} (valid keys: wall_s, cpu_s, memory_mb)") from exc
+
+
+def run_episodes(cfg: DictConfig, triples: Sequence[tuple[str, str, int]], agent=None,
+                 on_row=None) -> pd.DataFrame:
+    """Run the agent on each (task, level, seed); one row per episode, failures included.
+
+    With ``eval.workers`` >= 1 (and no ``agent`` object passed in) every episode runs in a worker
+    process that is killed past its limits (:mod:`pipelines.evaluation.pool`); with 0, or an agent
+    object, in this process. ``on_row(row)`` sees each row as its episode finishes. The rows come
+    back in the order of ``triples`` whatever the number of workers.
+    """
     from pipelines.tasks.suite import suite_of
 
-    agent = agent or make_agent(cfg.agent)
     suite = suite_of(cfg)
-    wcfg = world_config(cfg)
-    envs: dict[tuple[str, str], TabletopEnv] = {}
-    rows = []
-    bar = tqdm(triples, desc=f"evaluate {agent.name}", unit="ep", file=sys.stderr,
+    rows: dict[int, dict] = {}
+    bar = tqdm(total=len(triples), desc=f"evaluate {cfg.agent.name}", unit="ep", file=sys.stderr,
                disable=bool(os.environ.get("PIPELINES_NO_PROGRESS")))
-    for task, level, seed in bar:
-        bar.set_postfix_str(f"{task}/{level}/{seed}")
-        rec = None
-        t0 = time.perf_counter()
-        row = {"suite": cfg.suite.name, "task": task, "level": level, "seed": seed, "agent": agent.name,
-               "success": False, "score": 0.0, "steps": 0, "outcome": "execution_failure",
-               "program_hash": "", "reason": "", "horizon": 0, "prompt": ""}
-        try:
-            key = (task, level)
-            if key not in envs:
-                envs[key] = TabletopEnv(suite, task, level, wcfg,
-                                        segmentation=bool(cfg.eval.segmentation),
-                                        render_assets=bool(cfg.eval.render_assets))
-            env = envs[key]
-            obs, info = env.reset(seed=seed)
-            row["horizon"], row["prompt"] = env.episode.horizon, env.episode.text_prompt
-            if cfg.eval.log_mcap:  # a Foxglove-readable rollout log per episode
-                rec = McapRecorder(episode_log_path(Path(cfg.eval.out_root) / suite.name, agent.name, task,
-                                                    level, seed),
-                                   agent=agent.name).attach(env, obs)
-            res = agent.run_episode(env, obs, info)
-            if rec is not None:
-                rec.finish(res)
-            row.update(success=bool(res.success), score=float(res.score), steps=int(res.steps),
-                       outcome=res.outcome, reason=res.reason, program_hash=res.program_hash)
-        except Exception as exc:  # noqa: BLE001 - one broken episode must not end the run
-            row["reason"] = f"crash: {type(exc).__name__}: {exc}"
-            if rec is not None:
-                rec.close(row["reason"])
-            log.warning("episode %s/%s/%s crashed:\n%s", task, level, seed, traceback.format_exc())
-            envs.pop((task, level), None)
-        row["wall_time_s"] = time.perf_counter() - t0
-        rows.append(row)
-    for env in envs.values():
-        env.close()
-    return pd.DataFrame(rows, columns=COLUMNS)
+
+    def keep(k: int, row: dict) -> None:
+        rows[k] = row
+        if on_row is not None:
+            on_row(row)
+
+    workers = 0 if agent is not None else n_workers(cfg)
+    if workers == 0:
+        from pipelines.agents import make_agent
+
+        agent = agent or make_agent(cfg.agent)
+        wcfg, ev = world_config(cfg), OmegaConf.to_container(cfg.eval)
+        envs: dict = {}
+        for k, (task, level, seed) in enumerate(triples):
+            bar.set_postfix_str(f"{task}/{level}/{seed}")
+            keep(k, episode.run_episode_row(suite, wcfg, ev, agent, envs, task, level, seed, _out_root(cfg)))
+            bar.update(1)
+        for env in envs.values():
+            env.close()
+    else:
+        from pipelines.evaluation.pool import EpisodePool
+
+        pool = EpisodePool(OmegaConf.to_container(cfg, resolve=True), min(workers, len(triples)), limits(cfg),
+                           describe=lambda t, lv, s: episode.describe_episode(suite, t, lv, s))
+        pool.run([(k, t, lv, s) for k, (t, lv, s) in enumerate(triples)], keep, progress=lambda: bar.update(1))
+    bar.close()
+    return pd.DataFrame([rows[k] for k in range(len(triples))], columns=COLUMNS)
+
+
+def _out_root(cfg: DictConfig) -> Path:
+    out_root = Path(cfg.eval.out_root)
+    return out_root if out_root.is_absolute() else ROOT / out_root
 
 
 def metrics_from_rows(df: pd.DataFrame, suite: str, agent: str, profile: str = "default") -> dict:
     """The metrics.json content: success rate, mean partial-credit score and count per task and
     level, and over the whole run."""
+    infra = df["outcome"].isin(INFRA_OUTCOMES)
     tasks: dict[str, dict[str, dict]] = {}
     for (task, level), g in df.groupby(["task", "level"], sort=False):
-        tasks.setdefault(task, {})[level] = {"success_rate": round(float(g["success"].mean()), 6),
-                                             "mean_score": round(float(g["score"].mean()), 6),
-                                             "episodes": int(len(g))}
-    return {"suite": suite, "agent": agent, "profile": profile,
-            "success_rate": round(float(df["success"].mean()), 6) if len(df) else 0.0,
-            "mean_score": round(float(df["score"].mean()), 6) if len(df) else 0.0,
-            "episodes": int(len(df)), "tasks": tasks}
+        ok = g[~g["outcome"].isin(INFRA_OUTCOMES)]  # an LLM outage is not the agent's failure
+        cell = {"success_rate": round(float(ok["success"].mean()), 6) if len(ok) else None,
+                "mean_score": round(float(ok["score"].mean()), 6) if len(ok) else None,
+                "episodes": int(len(ok))}
+        if len(ok) < len(g):
+            cell["llm_errors"] = int(len(g) - len(ok))
+        tasks.setdefault(task, {})[level] = cell
+    ok = df[~infra]
+    out = {"suite": suite, "agent": agent, "profile": profile,
+           "success_rate": round(float(ok["success"].mean()), 6) if len(ok) else 0.0,
+           "mean_score": round(float(ok["score"].mean()), 6) if len(ok) else 0.0,
+           "episodes": int(len(ok)), "llm_errors": int(infra.sum()),
+           "outcomes": {str(k): int(v) for k, v in df["outcome"].value_counts().sort_index().items()},
+           "tasks": tasks}
+    return out
 
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -168,39 +202,107 @@ def merge_shards(out_dir: Path) -> pd.DataFrame:
     return df
 
 
+def fingerprint(cfg: DictConfig) -> dict[str, str]:
+    """What makes two runs the same: the config (suite, agent, eval settings that change rows) and
+    the code. ``config_hash`` covers the config alone; ``run`` the config and the code."""
+    from pipelines.evaluation.rowlog import code_fingerprint
+
+    ev = {k: v for k, v in OmegaConf.to_container(cfg.eval).items()
+          if k not in ("workers", "resume", "out_root", "merge")}
+    conf = {"eval": ev, "agent": OmegaConf.to_container(cfg.agent), "suite": OmegaConf.to_container(cfg.suite),
+            "sim": OmegaConf.to_container(cfg.sim)}
+    chash = hashlib.sha256(json.dumps(conf, sort_keys=True, default=str).encode()).hexdigest()[:12]
+    return {"config_hash": chash, "run": f"{chash}-{code_fingerprint(ROOT)}"}
+
+
+def _resumable(cfg: DictConfig, out_dir: Path, log_path: Path, run_id: str) -> dict:
+    """Rows an earlier run of the same config and code finished: its row log (a killed run) and
+    its final outputs (a finished one); rows of infrastructure faults are left out, to be retried."""
+    from pipelines.evaluation.rowlog import RowLog, row_key
+
+    done = RowLog(log_path).load()
+    mpath, epath = out_dir / "metrics.json", out_dir / "episodes.parquet"
+    if not cfg.eval.shard and mpath.exists() and epath.exists():
+        try:
+            prev = json.loads(mpath.read_text())
+        except json.JSONDecodeError:
+            prev = {}
+        if prev.get("run_fingerprint") == run_id:
+            for row in pd.read_parquet(epath).to_dict("records"):
+                done.setdefault(row_key(row), row)
+    return {k: r for k, r in done.items() if r.get("outcome") not in INFRA_OUTCOMES}
+
+
 def run(cfg: DictConfig) -> dict:
-    """Run (or merge) the evaluation described by ``cfg``; returns the metrics dict."""
-    out_root = Path(cfg.eval.out_root)
-    if not out_root.is_absolute():
-        out_root = ROOT / out_root
-    out_dir = out_root / cfg.suite.name / cfg.agent.name
+    """Run (or merge) the evaluation described by ``cfg``; returns the metrics dict.
+
+    Rows are logged as episodes finish; a rerun of the same config and code (``eval.resume``)
+    runs only the episodes that have no row yet or ended in an infrastructure fault (``llm_error``).
+    """
+    from pipelines.evaluation.rowlog import RowLog, row_key
+
+    out_dir = _out_root(cfg) / cfg.suite.name / cfg.agent.name
+    ids = fingerprint(cfg)
     if cfg.eval.merge:
         df = merge_shards(out_dir)
+        description = None
     else:
         triples = selection(cfg)
         if not triples:
             raise ValueError("the selection of tasks, levels and seeds is empty")
-        from pipelines.agents import make_agent
-
-        agent = make_agent(cfg.agent)
-        df = run_episodes(cfg, triples, agent=agent)
+        log_path = out_dir / f".rows-{cfg.eval.shard or 'all'}-{ids['run']}.jsonl"
+        rowlog = RowLog(log_path)
+        done = _resumable(cfg, out_dir, log_path, ids["run"]) if cfg.eval.get("resume", True) else {}
+        if not cfg.eval.get("resume", True):
+            rowlog.remove()
+        todo = [t for t in triples if t not in done]
+        if done:
+            log.info("resuming: %d of %d episodes already done (%s)", len(triples) - len(todo), len(triples),
+                     log_path.name)
+        fresh = run_episodes(cfg, todo, on_row=rowlog.append) if todo else pd.DataFrame(columns=COLUMNS)
+        new = {row_key(r): r for r in fresh.to_dict("records")}
+        df = pd.DataFrame([new.get(t) or done[t] for t in triples], columns=COLUMNS)
+        description = _describe(cfg)
         if cfg.eval.shard:
             import io
 
             buf = io.BytesIO()
             df.to_parquet(buf, index=False)
             _atomic_write_bytes(out_dir / "shards" / f"{cfg.eval.shard}.parquet", buf.getvalue())
+            rowlog.remove()
             return metrics_from_rows(df, cfg.suite.name, cfg.agent.name, cfg.profile)
     metrics = metrics_from_rows(df, cfg.suite.name, cfg.agent.name, cfg.profile)
-    if not cfg.eval.merge and hasattr(agent, "describe"):
-        metrics["agent_description"] = agent.describe()
+    if description is not None:
+        metrics["agent_description"] = description
     metrics["episodes_per_pair"] = int(df.groupby(["task", "level"]).size().min())
     metrics["config"] = {"eval": OmegaConf.to_container(cfg.eval), "agent": OmegaConf.to_container(cfg.agent)}
-    metrics["config_hash"] = hashlib.sha256(json.dumps(metrics["config"], sort_keys=True).encode()).hexdigest()[:12]
+    metrics["config_hash"] = ids["config_hash"]
+    metrics["run_fingerprint"] = ids["run"]
     write_outputs(df, out_dir, metrics)
-    crashed = df["reason"].str.startswith("crash:").sum()
-    log.info("wrote %s (%d episodes, %d crashed)", out_dir, len(df), crashed)
+    if not cfg.eval.merge:
+        rowlog.remove()
+    failed = df["outcome"].isin(("crashed", "timeout", "budget_exceeded", "llm_error")).sum()
+    log.info("wrote %s (%d episodes; %d crashed, timed out, over budget or lost to the LLM endpoint)", out_dir,
+             len(df), failed)
+    if metrics["llm_errors"]:
+        log.warning("%d episodes hit an LLM endpoint failure (outcome llm_error, not counted in success rates); "
+                    "rerun the same command to retry exactly those", metrics["llm_errors"])
     return metrics
+
+
+def _describe(cfg: DictConfig) -> dict | None:
+    """The agent's own description for the tables (agents that have ``describe``)."""
+    from hydra.utils import get_class
+
+    try:
+        cls = get_class(cfg.agent._target_)
+    except Exception:  # noqa: BLE001 - a bad target already failed in the workers
+        return None
+    if not hasattr(cls, "describe"):
+        return None
+    from pipelines.agents import make_agent
+
+    return make_agent(cfg.agent).describe()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

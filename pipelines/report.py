@@ -182,9 +182,16 @@ def find_runs(eval_root: Path) -> list[tuple[str, str]]:
 
 def render_run(df: pd.DataFrame, suite_name: str, agent: str, meta: dict, rc: DictConfig, profile: str) -> dict:
     """One (suite, agent)'s tables and heat map; returns its summary entry."""
+    from pipelines.evaluation.episode import INFRA_OUTCOMES
     from pipelines.tasks import load_suite
 
     suite = load_suite(suite_name)
+    infra = df["outcome"].isin(INFRA_OUTCOMES)  # LLM endpoint failures: not the agent's, left out
+    n_infra = int(infra.sum())
+    df = df[~infra]
+    if df.empty:
+        raise ValueError(f"{suite_name}/{agent}: every episode ended in an infrastructure fault ({n_infra} llm_error); "
+                         "rerun the evaluation when the endpoint is back")
     order = suite.task_order  # benchmark numbering
     numbered = {t: k + 1 for k, t in enumerate(order)}
     partial = suite.scoring == "partial_credit"
@@ -192,6 +199,8 @@ def render_run(df: pd.DataFrame, suite_name: str, agent: str, meta: dict, rc: Di
     n = df.groupby(["task", "level"]).size()
     counts = f"{int(n.min())}-{int(n.max())}" if n.min() != n.max() else f"{int(n.min())}"
     cells = f"{counts} episodes per cell"
+    if n_infra:
+        cells += f" ({n_infra} more lost to LLM endpoint failures, outcome llm_error, left out)"
     stem = f"{suite_name}_{agent}"
     tables, figures = _abs(rc.tables_dir), _abs(rc.figures_dir)
     success = task_level_table(df, order, suite.level_names(), "success")
@@ -215,7 +224,8 @@ def render_run(df: pd.DataFrame, suite_name: str, agent: str, meta: dict, rc: Di
             numbered, "mean score x100" if partial else "success %")
     entry = {"suite": suite_name, "scoring": suite.scoring, "level_label": label,
              "level_avg": {lv: round(float(v), 2) for lv, v in success["Avg"].items()},
-             "episodes": int(len(df)), "description": meta.get("agent_description", {"agent": agent})}
+             "episodes": int(len(df)), "llm_errors": n_infra,
+             "description": meta.get("agent_description", {"agent": agent})}
     if partial:
         entry["level_score_avg"] = {lv: round(float(v), 2) for lv, v in headline["Avg"].items()}
     return entry
@@ -266,8 +276,8 @@ def agents_table(suites: dict) -> str:
         what = "mean score x100 (success %)" if partial else "success rate (%)"
         label = next(iter(agents.values())).get("level_label", "level")
         out += [f"**Average {what} per {label}, all agents (suite {suite_name}).**", "",
-                "| agent | " + " | ".join(levels) + " | episodes | backend | perceptor |",
-                "|---|" + "---:|" * len(levels) + "---:|---|---|"]
+                "| agent | " + " | ".join(levels) + " | episodes | llm errors | backend | perceptor |",
+                "|---|" + "---:|" * len(levels) + "---:|---:|---|---|"]
         for name, a in agents.items():
             d = a.get("description", {})
             if partial:
@@ -277,7 +287,7 @@ def agents_table(suites: dict) -> str:
             else:
                 cells = [_fmt(a["level_avg"].get(lv, float("nan"))) for lv in levels]
             backend = d.get("backend", "scripted oracle")
-            out.append(f"| {name} | " + " | ".join(cells) + f" | {a['episodes']} | {backend}"
+            out.append(f"| {name} | " + " | ".join(cells) + f" | {a['episodes']} | {a.get('llm_errors', 0)} | {backend}"
                        f" | {d.get('perceptor', 'ground truth')} |")
         out.append("")
     return "\n".join(out)

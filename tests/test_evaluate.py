@@ -13,7 +13,7 @@ from pipelines.tasks import task_names
 
 
 def _cfg(tmp_path: Path, *extra: str):
-    return compose([f"eval.out_root={tmp_path / 'eval'}", "eval.episodes=2",
+    return compose([f"eval.out_root={tmp_path / 'eval'}", "eval.episodes=2", "eval.workers=0",
                     "eval.tasks=[visual_manipulation,rotate]", "eval.levels=[L1,L3]", *extra])
 
 
@@ -28,6 +28,7 @@ def test_evaluate_writes_rows_and_metrics(tmp_path):
     assert saved["suite"] == "vima"
     assert saved["tasks"]["rotate"]["L3"] == {"success_rate": 1.0, "mean_score": 1.0, "episodes": 2}
     assert saved["success_rate"] == saved["mean_score"] == 1.0 and saved["episodes"] == 8
+    assert saved["llm_errors"] == 0 and saved["outcomes"] == {"success": 8}
     assert m["tasks"] == saved["tasks"]
     # the same config gives the same rows (wall time aside)
     evaluate.run(_cfg(tmp_path))
@@ -54,7 +55,7 @@ def test_a_crash_is_that_episode_failure_and_the_run_goes_on(tmp_path):
     df = evaluate.run_episodes(cfg, triples, agent=_CrashingAgent())
     assert len(df) == len(triples)
     assert df.iloc[1]["reason"].startswith("crash: RuntimeError: boom")
-    assert df.iloc[1]["outcome"] == "execution_failure" and not df.iloc[1]["success"]
+    assert df.iloc[1]["outcome"] == "crashed" and not df.iloc[1]["success"]
     assert (df.drop(index=1)["outcome"] == "planning_error").all()
 
 
@@ -104,7 +105,7 @@ def test_wilson_interval():
 def test_suites_write_apart_and_report_keys_by_suite_and_agent(tmp_path):
     """A second suite's run lands beside the first, never over it; ravens tables lead with the score."""
     evaluate.run(_cfg(tmp_path, "eval.episodes=1"))
-    m = evaluate.run(compose([f"eval.out_root={tmp_path / 'eval'}", "suite=ravens", "eval.episodes=1",
+    m = evaluate.run(compose([f"eval.out_root={tmp_path / 'eval'}", "suite=ravens", "eval.episodes=1", "eval.workers=0",
                               "eval.tasks=[packing_shapes,towers_of_hanoi]"]))
     assert m["suite"] == "ravens" and set(m["tasks"]) == {"packing_shapes", "towers_of_hanoi"}
     assert set(m["tasks"]["towers_of_hanoi"]) == {"seen", "unseen"}

@@ -10,3 +10,12 @@ out_root: reports/eval
 log_mcap: false       # write one MCAP rollout log per episode (datasets issue)
 segmentation: false   # render segmentation observations (agents that need them turn it on)
 render_assets: true   # render prompt images at reset
+# Episodes run in worker processes that are killed past their limits, so a runaway program, a
+# memory bomb or a simulator crash becomes a row (timeout / budget_exceeded / crashed), never a hang.
+workers: auto         # worker processes: auto = the machine's cores; 0 = in this process (no isolation)
+limits:
+  wall_s: 60          # hard wall-clock limit per episode (killed -> outcome timeout)
+  cpu_s: 60           # CPU seconds per episode (killed -> budget_exceeded)
+  memory_mb: 4096     # resident memory of a worker (killed -> budget_exceeded)
+resume: true          # rows are logged as episodes finish; a rerun of the same config and code skips
+                      # what is done and retries only llm_error episodes

@@ -19,7 +19,7 @@ from typing import Any, Protocol
 from omegaconf import DictConfig, OmegaConf
 
 OUTCOMES = ("success", "perception_error", "planning_error", "code_error", "execution_failure",
-            "timeout")
+            "timeout", "budget_exceeded", "crashed", "llm_error")
 
 
 @dataclass

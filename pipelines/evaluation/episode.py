@@ -1,0 +1,106 @@
+"""One evaluation episode -> one results row (architecture.md's schema).
+
+:func:`run_episode_row` resets the env for (task, level, seed), lets the agent act and turns
+whatever happens into a row: the agent's result; an LLM endpoint that failed after its retries
+(outcome ``llm_error``: an infrastructure fault, not the agent's, retried on a rerun); any other
+exception (``crashed``, with the exception in the reason). The worker pool adds the rows of
+episodes it had to kill (``timeout``, ``budget_exceeded``) or whose process died (``crashed``).
+
+Example:
+    >>> from pipelines.agents.oracle import OracleAgent
+    >>> from pipelines.tasks import load_suite
+    >>> row = run_episode_row(load_suite("vima"), None, {}, OracleAgent(), {}, "rotate", "L1", 100000)
+    >>> row["outcome"], row["success"], row["horizon"]
+    ('success', True, 3)
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger("pipelines.evaluate")
+
+COLUMNS = ["suite", "task", "level", "seed", "agent", "success", "score", "steps", "outcome",
+           "wall_time_s", "program_hash", "reason", "horizon", "prompt"]
+#: outcomes that are the infrastructure's fault, not the agent's: excluded from success rates
+#: and counted apart in every table; a rerun with the same config retries exactly these episodes
+INFRA_OUTCOMES = ("llm_error",)
+
+
+def new_row(suite: str, task: str, level: str, seed: int, agent: str) -> dict[str, Any]:
+    """A row with nothing done yet (an episode that failed before acting)."""
+    return {"suite": suite, "task": task, "level": level, "seed": int(seed), "agent": agent, "success": False,
+            "score": 0.0, "steps": 0, "outcome": "crashed", "wall_time_s": 0.0, "program_hash": "", "reason": "",
+            "horizon": 0, "prompt": ""}
+
+
+def describe_episode(suite, task: str, level: str, seed: int) -> dict[str, Any]:
+    """Horizon and text prompt of an episode, from its sampler alone (no simulator)."""
+    from pipelines.tasks import get_task
+
+    try:
+        ep = get_task(suite.name, task).sample(suite.level(level), int(seed))
+    except Exception:  # noqa: BLE001 - a row must be written whatever the sampler does
+        return {}
+    return {"horizon": ep.horizon, "prompt": ep.text_prompt}
+
+
+def _is_llm_error(exc: BaseException) -> bool:
+    from pipelines.planning.llm import LLMError
+
+    seen = set()
+    while exc is not None and id(exc) not in seen:  # an LLMError wrapped by another exception counts
+        if isinstance(exc, LLMError):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
+def run_episode_row(suite, world_config, eval_cfg: dict[str, Any], agent, envs: dict, task: str, level: str,
+                    seed: int, out_root: str | Path | None = None) -> dict[str, Any]:
+    """Run ``agent`` on (task, level, seed) of ``suite``; never raises (a failure is a row).
+
+    ``envs`` caches one env per (task, level) across calls; ``eval_cfg`` holds ``segmentation``,
+    ``render_assets`` and ``log_mcap`` (MCAP logs go under ``out_root/<suite>``).
+    """
+    from pipelines.datasets.mcap_log import McapRecorder, episode_log_path
+    from pipelines.tasks.env import TabletopEnv
+
+    row = new_row(suite.name, task, level, seed, agent.name)
+    row["outcome"] = "crashed"
+    t0 = time.perf_counter()
+    rec = None
+    try:
+        key = (task, level)
+        if key not in envs:
+            envs[key] = TabletopEnv(suite, task, level, world_config,
+                                    segmentation=bool(eval_cfg.get("segmentation", False)),
+                                    render_assets=bool(eval_cfg.get("render_assets", True)))
+        env = envs[key]
+        obs, info = env.reset(seed=int(seed))
+        row["horizon"], row["prompt"] = env.episode.horizon, env.episode.text_prompt
+        if eval_cfg.get("log_mcap"):  # a Foxglove-readable rollout log per episode
+            rec = McapRecorder(episode_log_path(Path(out_root or "reports/eval") / suite.name, agent.name, task,
+                                                level, seed), agent=agent.name).attach(env, obs)
+        res = agent.run_episode(env, obs, info)
+        if rec is not None:
+            rec.finish(res)
+        row.update(success=bool(res.success), score=float(res.score), steps=int(res.steps),
+                   outcome=res.outcome, reason=res.reason, program_hash=res.program_hash)
+    except Exception as exc:  # noqa: BLE001 - one broken episode must not end the run
+        llm = _is_llm_error(exc)
+        row["outcome"] = "llm_error" if llm else "crashed"
+        row["reason"] = f"{'llm error' if llm else 'crash'}: {type(exc).__name__}: {exc}"[:500]
+        if rec is not None:
+            rec.close(row["reason"])
+        log.warning("episode %s/%s/%s %s:\n%s", task, level, seed, row["outcome"], traceback.format_exc())
+        env = envs.pop((task, level), None)
+        if env is not None:
+            env.close()
+    row["wall_time_s"] = time.perf_counter() - t0
+    return row
