@@ -6,6 +6,7 @@ Commands:
     python -m pipelines.bench sim --suites ravens --episodes 10
     python -m pipelines.bench planning            # reports/bench/planning.json
     python -m pipelines.bench data                # reports/bench/data.json
+    python -m pipelines.bench eval                # reports/bench/eval.json (1 vs 2 worker processes)
     python -m pipelines.bench models --cores all  # reports/bench/models.json (vision, GCMP, captioner, reward)
     OMP_WAIT_POLICY=ACTIVE python -m pipelines.bench models --cores all --out reports/bench/models_omp_active.json
 
@@ -114,6 +115,43 @@ def bench_sim(episodes: int, seed_start: int = 300000, tasks: list[str] | None =
     return out
 
 
+def bench_eval(episodes: int, agent: str = "ramp", workers: tuple[int, ...] = (1, 2)) -> dict:
+    """Evaluation throughput with 1 and N worker processes (the same rows, in the same order).
+
+    ``episodes_per_s`` includes starting the workers (each builds the agent once: seconds for RAMP's
+    sentence model), as a user pays it; ``steady_episodes_per_s`` counts from the first row to the
+    last, what a long evaluation runs at.
+    """
+    from pipelines import evaluate
+    from pipelines.config import compose
+
+    sel = [f"agent={agent}", f"eval.episodes={episodes}"]
+    triples = evaluate.selection(compose(sel))
+    out: dict = {"agent": agent, "episodes": len(triples), "runs": {}}
+    rows = {}
+    for w in workers:
+        seen: list[float] = []
+        t = time.perf_counter()
+        df = evaluate.run_episodes(compose([*sel, f"eval.workers={w}"]), triples,
+                                   on_row=lambda row, seen=seen: seen.append(time.perf_counter()))
+        dt = time.perf_counter() - t
+        rows[w] = df.drop(columns="wall_time_s")
+        steady = (len(seen) - 1) / (seen[-1] - seen[0]) if len(seen) > 1 and seen[-1] > seen[0] else 0.0
+        out["runs"][str(w)] = {"workers": w, "seconds": round(dt, 2), "episodes_per_s": round(len(triples) / dt, 2),
+                               "startup_s": round(seen[0] - t, 2) if seen else None,
+                               "steady_episodes_per_s": round(steady, 2)}
+        print(f"  {w} worker(s): {len(triples) / dt:.2f} ep/s overall, {steady:.2f} ep/s once started",
+              file=sys.stderr)
+    base = out["runs"][str(workers[0])]
+    for w in workers[1:]:
+        r = out["runs"][str(w)]
+        r["speedup"] = round(r["episodes_per_s"] / base["episodes_per_s"], 2)
+        r["steady_speedup"] = round(r["steady_episodes_per_s"] / base["steady_episodes_per_s"], 2) \
+            if base["steady_episodes_per_s"] else None
+        r["rows_identical"] = bool(rows[w].equals(rows[workers[0]]))
+    return out
+
+
 def bench_planning() -> dict:
     """Retrieval latency per scorer and sandbox executor overhead (planning issue)."""
     from pipelines.planning import retrieval
@@ -162,16 +200,17 @@ def _write(name: str, result: dict, out: str | None = None) -> Path:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pipelines.bench", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=["sim", "planning", "data", "models"])
+    ap.add_argument("what", choices=["sim", "planning", "data", "models", "eval"])
     ap.add_argument("--episodes", type=int, default=20, help="oracle episodes per task (sim)")
     ap.add_argument("--tasks", default="", help="comma list of tasks (sim; default all)")
     ap.add_argument("--suites", default="", help="comma list of suites (sim; default all)")
-    ap.add_argument("--cores", default="0", help="CPU ids to pin to, or 'all' (default: one core, 0)")
+    ap.add_argument("--cores", default="", help="CPU ids to pin to, or 'all' (default: one core, 0; eval: all)")
+    ap.add_argument("--agent", default="ramp", help="agent config (eval)")
     ap.add_argument("--out", default="", help="JSON path (default reports/bench/<what>.json)")
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error("--episodes must be >= 1")
-    cores = _pin(args.cores)
+    cores = _pin(args.cores or ("all" if args.what == "eval" else "0"))
     meta = {"machine": platform.machine(), "cpus_used": cores, "python": platform.python_version(),
             "date": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
     if args.what == "sim":
@@ -181,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
                   "gl": os.environ.get("MUJOCO_GL"),
                   **bench_sim(args.episodes, tasks=[t for t in args.tasks.split(",") if t] or None,
                               suites=[t for t in args.suites.split(",") if t] or None)}
+    elif args.what == "eval":
+        result = {"benchmark": "eval", **meta, **bench_eval(max(1, args.episodes // 5), args.agent)}
     elif args.what == "planning":
         result = {"benchmark": "planning", **meta, **bench_planning()}
     elif args.what == "models":

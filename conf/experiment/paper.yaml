@@ -3,6 +3,10 @@
 profile: paper
 eval:
   episodes: 100
+  limits:  # published models (a local LLM backend) need more room and time per episode
+    wall_s: 600
+    cpu_s: null
+    memory_mb: null
 scenes:
   parts:   # 25,000 scenes (~12 min, ~200 MB); refexp ~200,000 triplets at the same quotas
     train: {scenes: 20000}
