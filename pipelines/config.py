@@ -32,6 +32,11 @@ ROOT = Path(__file__).resolve().parents[1]
 CONF_DIR = ROOT / "conf"
 
 
+class ConfigError(ValueError):
+    """A setting that cannot run, found once the stage looked at it (e.g. an empty selection):
+    :func:`stage_main` prints it as one line and exits 2, like a composition error."""
+
+
 def compose(overrides: Sequence[str] = (), config_name: str = "config") -> DictConfig:
     """The root config with Hydra ``overrides`` applied, resolved, validated."""
     from hydra import compose as hcompose
@@ -165,7 +170,11 @@ def stage_main(run: Callable[[DictConfig], dict], argv: Sequence[str] | None = N
         print(f"config error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
     t0 = time.time()
-    metrics = run(cfg)
+    try:
+        metrics = run(cfg)
+    except ConfigError as exc:
+        print(f"config error: {exc}", file=sys.stderr)
+        return 2
     print(f"done in {time.time() - t0:.1f} s: {_headline(metrics)}")
     return 0
 

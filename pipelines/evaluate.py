@@ -54,7 +54,7 @@ import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from pipelines.config import ROOT, stage_main, world_config
+from pipelines.config import ROOT, ConfigError, stage_main, world_config
 from pipelines.evaluation import episode
 from pipelines.evaluation.episode import INFRA_OUTCOMES
 
@@ -73,6 +73,17 @@ def selection(cfg: DictConfig) -> list[tuple[str, str, int]]:
     seeds = range(int(cfg.eval.seed_start), int(cfg.eval.seed_start) + int(cfg.eval.episodes))
     return [(t, lv, s) for t, lv in suite.pairs()
             if (tasks is None or t in tasks) and (levels is None or lv in levels) for s in seeds]
+
+
+def empty_selection_message(cfg: DictConfig) -> str:
+    """Why ``eval.tasks`` x ``eval.levels`` selects nothing, naming where each task is."""
+    from pipelines.tasks.suite import suite_of
+
+    suite = suite_of(cfg)
+    tasks = [t for t, _ in suite.pairs()] if cfg.eval.tasks in (None, "all") else _list(cfg.eval.tasks)
+    where = "; ".join(f"{t} is in {suite.levels_of(t)}" for t in dict.fromkeys(tasks))
+    return (f"eval.tasks={cfg.eval.tasks} x eval.levels={cfg.eval.levels} selects no episode of suite "
+            f"{suite.name} ({where})")
 
 
 def _list(x) -> list:
@@ -249,7 +260,7 @@ def run(cfg: DictConfig) -> dict:
     else:
         triples = selection(cfg)
         if not triples:
-            raise ValueError("the selection of tasks, levels and seeds is empty")
+            raise ConfigError(empty_selection_message(cfg))
         log_path = out_dir / f".rows-{cfg.eval.shard or 'all'}-{ids['run']}.jsonl"
         rowlog = RowLog(log_path)
         done = _resumable(cfg, out_dir, log_path, ids["run"]) if cfg.eval.get("resume", True) else {}

@@ -140,3 +140,15 @@ def test_the_composed_suite_config_is_the_one_used(tmp_path):
     assert all(c in prompt for c in ("orange", "purple", "pink", "white", "red", "green")), prompt
     with pytest.raises(ValueError, match="unknown colour 'mauve'"):
         compose(["suite=ravens", "suite.splits.seen.colours=[mauve,red,green,blue,cyan,gray]"])
+
+
+def test_an_empty_selection_is_a_one_line_error():
+    import subprocess
+    import sys
+
+    from pipelines.config import ROOT
+
+    p = subprocess.run([sys.executable, "-m", "pipelines.evaluate", "eval.tasks=[rotate]", "eval.levels=[L4]"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert "selects no episode of suite vima (rotate is in ['L1', 'L2', 'L3'])" in p.stderr.strip().splitlines()[-1]
