@@ -6,6 +6,11 @@ Usage (overrides are ``retrieval.<field>=<value>`` for any RetrievalConfig field
     python -m pipelines.retrieve "Rotate the green heart 90 degrees." retrieval.method=bm25 \\
         retrieval.coarse_k=4 retrieval.fine_k=2 --codebase tests/planning/fixtures/codebase
     python -m pipelines.retrieve "Rearrange to this <scene>." retrieval.use_rerank=false
+    python -m pipelines.retrieve --file queries.jsonl retrieval.method=bm25 > hits.jsonl
+
+``--file`` answers many instructions with one model load: a JSON-lines file (each line a string
+or an object with an ``instruction`` field) or a plain text file (one instruction per line;
+blank lines skipped); the output is one JSON result per line, in the input's order.
 
 The logic lives in :func:`run` (a plain typed function) so a Hydra entry point can call it
 with a composed config later; :func:`main` only parses ``argv``.
@@ -75,18 +80,53 @@ def run(instruction: str, overrides: Mapping[str, Any] | None = None,
     Keys: instruction, rewritten (None when the rewriter is off), retriever (summary),
     config, codebase, hits (rank order: program_id, tasks, coarse, fine, final, rank).
     """
+    return run_many([instruction], overrides, codebase)[0]
+
+
+def run_many(instructions: Sequence[str], overrides: Mapping[str, Any] | None = None,
+             codebase: str | Path = DEFAULT_CODEBASE) -> list[dict[str, Any]]:
+    """:func:`run` for many instructions with one retriever (one model load), in order."""
     config = RetrievalConfig(**dict(overrides or {}))
     retriever = Retriever.from_codebase(codebase, config)
-    rewritten = retriever.rewrite(instruction)
-    hits = retriever.retrieve(instruction, rewritten=rewritten)
-    return {
-        "instruction": instruction,
-        "rewritten": rewritten,
-        "retriever": retriever.describe(),
-        "config": asdict(config),
-        "codebase": str(codebase),
-        "hits": [h.to_dict() for h in hits],
-    }
+    out = []
+    for instruction in instructions:
+        rewritten = retriever.rewrite(instruction)
+        hits = retriever.retrieve(instruction, rewritten=rewritten)
+        out.append({
+            "instruction": instruction,
+            "rewritten": rewritten,
+            "retriever": retriever.describe(),
+            "config": asdict(config),
+            "codebase": str(codebase),
+            "hits": [h.to_dict() for h in hits],
+        })
+    return out
+
+
+def read_queries(path: str | Path) -> list[str]:
+    """Instructions from a JSON-lines or text file (see the module docstring); errors name the line."""
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"queries file {p} does not exist")
+    out = []
+    for n, line in enumerate(p.read_text().splitlines(), 1):
+        text = line.strip()
+        if not text:
+            continue
+        if text[0] in "{[\"":
+            try:
+                item = json.loads(text)
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"{p}:{n}: not valid JSON ({exc.msg})") from None
+            if isinstance(item, dict):
+                item = item.get("instruction")
+            if not isinstance(item, str) or not item.strip():
+                raise ValueError(f"{p}:{n}: expected a string or an object with a non-empty 'instruction'")
+            text = item
+        out.append(text)
+    if not out:
+        raise ValueError(f"{p} holds no instruction")
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -95,12 +135,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     codebase: str | Path = DEFAULT_CODEBASE
     positional: list[str] = []
     overrides: list[str] = []
+    queries_file: str | None = None
     i = 0
     while i < len(args):
         arg = args[i]
         if arg in ("-h", "--help"):
             print(__doc__)
             return 0
+        if arg == "--file":
+            if i + 1 >= len(args):
+                print("error: --file needs a path", file=sys.stderr)
+                return 2
+            queries_file, i = args[i + 1], i + 2
+            continue
         if arg == "--codebase":
             if i + 1 >= len(args):
                 print("error: --codebase needs a path", file=sys.stderr)
@@ -117,16 +164,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             positional.append(arg)
         i += 1
-    if len(positional) != 1:
-        print('usage: python -m pipelines.retrieve "<instruction>" [retrieval.key=value ...] '
+    one_query = queries_file is None and len(positional) == 1
+    many_queries = queries_file is not None and not positional
+    if not (one_query or many_queries):
+        print('usage: python -m pipelines.retrieve ("<instruction>" | --file QUERIES) [retrieval.key=value ...] '
               "[--codebase PATH]", file=sys.stderr)
         return 2
     try:
-        result = run(positional[0], parse_overrides(overrides), codebase)
+        if queries_file is not None:
+            results = run_many(read_queries(queries_file), parse_overrides(overrides), codebase)
+        else:
+            result = run(positional[0], parse_overrides(overrides), codebase)
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(json.dumps(result, indent=2))
+    if queries_file is not None:
+        for r in results:
+            print(json.dumps(r))
+    else:
+        print(json.dumps(result, indent=2))
     return 0
 
 

@@ -345,3 +345,26 @@ def test_cli_with_rerank(capsys, sentence_model):
 def test_cli_errors(capsys, args, message):
     assert retrieve_cli.main([*args, "--codebase", str(FIXTURES)]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_cli_answers_a_file_of_queries_with_one_retriever(capsys, tmp_path, monkeypatch):
+    queries = tmp_path / "queries.jsonl"
+    queries.write_text('{"instruction": "Rotate the green heart 90 degrees."}\n\n'
+                       '"Put the red swirl block into the blue bowl."\nRearrange to this scene.\n')
+    built = []
+    real = retrieve_cli.Retriever.from_codebase
+    monkeypatch.setattr(retrieve_cli.Retriever, "from_codebase",
+                        classmethod(lambda cls, *a, **k: built.append(1) or real(*a, **k)))
+    rc = retrieve_cli.main(["--file", str(queries), "retrieval.method=bm25", "retrieval.use_rerank=false",
+                            "--codebase", str(FIXTURES)])
+    assert rc == 0 and len(built) == 1
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert [x["instruction"] for x in lines] == ["Rotate the green heart 90 degrees.",
+                                                 "Put the red swirl block into the blue bowl.",
+                                                 "Rearrange to this scene."]
+    assert lines[0]["hits"][0]["program_id"] == "rotate_object"
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text('"ok"\n{"instruction": 3}\n')
+    assert retrieve_cli.main(["--file", str(bad), "--codebase", str(FIXTURES)]) == 2
+    assert "bad.jsonl:2" in capsys.readouterr().err
+    assert retrieve_cli.main(["--file", str(queries), "also a query", "--codebase", str(FIXTURES)]) == 2
