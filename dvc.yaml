@@ -96,7 +96,7 @@ stages:
     cmd: >-
       python -m pipelines.demos --params params.yaml suite=ravens demos.out_dir=data/demos_ravens
       demos.metrics=reports/data/demos_ravens.json demos.repo_id=local/ravens_demos demos.levels=[seen]
-      demos.episodes=20
+      demos.episodes=${demos.ravens_episodes}
     deps:
       - pipelines/demos.py
       - pipelines/datasets/demos.py

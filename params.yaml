@@ -219,6 +219,7 @@ demos:
   preset: null
   encoder_threads: null
   mcap_per_task: 1
+  ravens_episodes: 20
 pretrain_vision:
   scenes_dir: data/scenes
   out_dir: models/vision

@@ -21,3 +21,4 @@ gop: 2                    # keyframe interval: small = cheap random access when 
 preset: null              # encoder speed preset (codec-specific; null = the codec's default)
 encoder_threads: null     # threads per camera encoder (null = the codec decides)
 mcap_per_task: 1          # MCAP rollout logs of the first N kept episodes per (task, level); 0 = none
+ravens_episodes: 20       # stage demos_ravens: episodes per ravens task (split seen; dvc.yaml passes it as demos.episodes)

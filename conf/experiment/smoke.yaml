@@ -13,6 +13,7 @@ scenes:
 demos:
   episodes: 2
   mcap_per_task: 0
+  ravens_episodes: 1
 pretrain_vision:
   train: {max_steps: 10, eval_every: 5, checkpoint_every: 5}
 gcmp:
