@@ -45,7 +45,18 @@ from typing import Any
 
 DATASETS = ("demos", "refexp")
 LICENSE = {"demos": "apache-2.0"}  # refexp: the licence in its own card
-TAGS = {"demos": ["pipelines", "vima", "tabletop", "mujoco", "sub-instructions"]}
+TAGS = {"demos": ["pipelines", "tabletop", "mujoco", "sub-instructions"]}  # + the dataset's suites
+
+
+def demos_tags(path: Path) -> list[str]:
+    """The demos' tags: the common ones plus every suite its episodes come from (vima, ravens)."""
+    from pipelines.datasets.demos import read_sidecar
+
+    try:
+        suites = sorted({str(row.get("suite")) for row in read_sidecar(path) if row.get("suite")})
+    except (FileNotFoundError, ValueError):
+        suites = []
+    return TAGS["demos"][:1] + suites + TAGS["demos"][1:]
 #: what each upload leaves out (fnmatch patterns on posix paths relative to the dataset folder, as
 #: huggingface_hub matches them): LeRobot's push skips images/ (and the Hub client .git / its cache)
 IGNORE = {"demos": ["images/*", ".git/*", ".cache/huggingface/*"], "refexp": ["arrow/*", ".*", "**/.*"]}
@@ -107,7 +118,7 @@ def demos_card(path: Path, repo_id: str) -> str:
     from lerobot.datasets.utils import create_lerobot_dataset_card
 
     meta = LeRobotDatasetMetadata(repo_id, root=path)
-    card = create_lerobot_dataset_card(tags=TAGS["demos"], dataset_info=meta.info, license=LICENSE["demos"],
+    card = create_lerobot_dataset_card(tags=demos_tags(path), dataset_info=meta.info, license=LICENSE["demos"],
                                        repo_id=repo_id, dataset_description=_description(path))
     return str(card.content)
 
@@ -186,7 +197,7 @@ def push(dataset: str, repo_id: str, path: Path, private: bool | None = None, br
             from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
             ds = LeRobotDataset(repo_id, root=path, video_backend="pyav")
-            ds.push_to_hub(branch=branch, tags=TAGS["demos"], license=LICENSE["demos"], private=private,
+            ds.push_to_hub(branch=branch, tags=demos_tags(path), license=LICENSE["demos"], private=private,
                            dataset_description=_description(path))
         else:
             from huggingface_hub import HfApi

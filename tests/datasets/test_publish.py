@@ -95,6 +95,7 @@ def test_demos_dry_run_builds_the_lerobot_upload(demos_dir, tmp_path, capsys):
     card = (up / "README.md").read_text()
     assert card.startswith("---\n") and "LeRobot" in card and "org/tiny-demos" in card
     assert "Two rotate episodes." in card and '"total_episodes": 2' in card
+    assert "- vima" in card and "- ravens" not in card  # tagged with the suite its episodes come from
     # the upload folder is itself a loadable dataset
     ds = LeRobotDataset("org/tiny-demos", root=up, video_backend="pyav")
     assert ds.num_episodes == 2 and ds[0]["task"].startswith("rotate the ")
