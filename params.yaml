@@ -95,6 +95,13 @@ eval:
     cpu_s: 60
     memory_mb: 4096
   resume: true
+  shard_index: 0
+  shard_count: 1
+  engine: local
+  ray:
+    address: null
+    num_cpus: null
+    shards: null
 report:
   eval_root: reports/eval
   tables_dir: reports/tables

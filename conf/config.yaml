@@ -24,3 +24,14 @@ defaults:
 
 profile: default   # default (embedded, CPU, no downloads) | paper (published backbones, GPU)
 seed: 0
+
+# Hydra's own settings, used only by sweeps (`python -m pipelines.evaluate -m ...`): no change of
+# working directory and fixed bookkeeping folders (timestamped output folders fight DVC).
+hydra:
+  job:
+    chdir: false
+  run:
+    dir: reports/eval/.hydra/run
+  sweep:
+    dir: reports/eval/.hydra/multirun
+    subdir: ${hydra.job.num}

@@ -71,8 +71,24 @@ def selection(cfg: DictConfig) -> list[tuple[str, str, int]]:
     tasks = None if cfg.eval.tasks in (None, "all") else set(_list(cfg.eval.tasks))
     levels = None if cfg.eval.levels in (None, "all") else set(_list(cfg.eval.levels))
     seeds = range(int(cfg.eval.seed_start), int(cfg.eval.seed_start) + int(cfg.eval.episodes))
-    return [(t, lv, s) for t, lv in suite.pairs()
-            if (tasks is None or t in tasks) and (levels is None or lv in levels) for s in seeds]
+    triples = [(t, lv, s) for t, lv in suite.pairs()
+               if (tasks is None or t in tasks) and (levels is None or lv in levels) for s in seeds]
+    index, count = shard_of(cfg)
+    return triples[index::count]  # shard k of n: every n-th episode (shards stay balanced)
+
+
+def shard_of(cfg: DictConfig) -> tuple[int, int]:
+    """(``eval.shard_index``, ``eval.shard_count``), checked: shard k of n takes every n-th episode."""
+    index, count = cfg.eval.get("shard_index", 0), cfg.eval.get("shard_count", 1)
+    if not (isinstance(count, int) and count >= 1 and isinstance(index, int) and 0 <= index < count):
+        raise ConfigError(f"eval.shard_index={index!r} / eval.shard_count={count!r}: need 0 <= index < count")
+    return index, count
+
+
+def shard_name(cfg: DictConfig) -> str | None:
+    """The shard file this run writes: ``eval.shard``, else ``<k>-of-<n>`` for shard k of n > 1."""
+    index, count = shard_of(cfg)
+    return cfg.eval.shard or (f"{index}-of-{count}" if count > 1 else None)
 
 
 def empty_selection_message(cfg: DictConfig) -> str:
@@ -155,6 +171,48 @@ def run_episodes(cfg: DictConfig, triples: Sequence[tuple[str, str, int]], agent
     return pd.DataFrame([rows[k] for k in range(len(triples))], columns=COLUMNS)
 
 
+def run_on_ray(cfg: DictConfig, triples: Sequence[tuple[str, str, int]], on_row=None) -> pd.DataFrame:
+    """Fan the episodes out over a Ray cluster (``eval.ray.address``; null = a local Ray instance).
+
+    The episodes are cut into ``eval.ray.shards`` interleaved shards (null: one per CPU of the
+    cluster); each Ray task runs its shard with :func:`run_episodes` (killable workers inside, as
+    locally) and returns its rows, so no shared file system is needed. Rows come back in the order
+    of ``triples``; ``on_row`` sees a shard's rows when its task finishes.
+    """
+    import ray
+
+    rc = cfg.eval.get("ray") or {}
+    started = not ray.is_initialized()
+    if started:
+        kwargs = {"address": rc.get("address")} if rc.get("address") else {"num_cpus": rc.get("num_cpus")}
+        ray.init(include_dashboard=False, log_to_driver=False, ignore_reinit_error=True, **kwargs)
+    try:
+        n = int(rc.get("shards") or max(1, int(ray.cluster_resources().get("CPU", 1))))
+        n = max(1, min(n, len(triples)))
+        container = OmegaConf.to_container(cfg, resolve=True)
+        container["eval"]["workers"] = 1  # one killable worker per Ray task: Ray is the parallelism
+        task = ray.remote(num_cpus=1)(_ray_shard)
+        refs = [task.remote(container, list(triples[k::n])) for k in range(n)]
+        rows: dict[tuple, dict] = {}
+        pending = list(refs)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for row in ray.get(done[0]):
+                rows[(row["task"], row["level"], int(row["seed"]))] = row
+                if on_row is not None:
+                    on_row(row)
+    finally:
+        if started:
+            ray.shutdown()
+    return pd.DataFrame([rows[(t, lv, int(s))] for t, lv, s in triples], columns=COLUMNS)
+
+
+def _ray_shard(cfg_container: dict, triples: list) -> list[dict]:
+    """A Ray task: one shard's rows (runs in a Ray worker process)."""
+    df = run_episodes(OmegaConf.create(cfg_container), [tuple(t) for t in triples])
+    return df.to_dict("records")
+
+
 def _out_root(cfg: DictConfig) -> Path:
     out_root = Path(cfg.eval.out_root)
     return out_root if out_root.is_absolute() else ROOT / out_root
@@ -233,7 +291,7 @@ def _resumable(cfg: DictConfig, out_dir: Path, log_path: Path, run_id: str) -> d
 
     done = RowLog(log_path).load()
     mpath, epath = out_dir / "metrics.json", out_dir / "episodes.parquet"
-    if not cfg.eval.shard and mpath.exists() and epath.exists():
+    if not shard_name(cfg) and mpath.exists() and epath.exists():
         try:
             prev = json.loads(mpath.read_text())
         except json.JSONDecodeError:
@@ -261,7 +319,8 @@ def run(cfg: DictConfig) -> dict:
         triples = selection(cfg)
         if not triples:
             raise ConfigError(empty_selection_message(cfg))
-        log_path = out_dir / f".rows-{cfg.eval.shard or 'all'}-{ids['run']}.jsonl"
+        shard = shard_name(cfg)
+        log_path = out_dir / f".rows-{shard or 'all'}-{ids['run']}.jsonl"
         rowlog = RowLog(log_path)
         done = _resumable(cfg, out_dir, log_path, ids["run"]) if cfg.eval.get("resume", True) else {}
         if not cfg.eval.get("resume", True):
@@ -270,16 +329,21 @@ def run(cfg: DictConfig) -> dict:
         if done:
             log.info("resuming: %d of %d episodes already done (%s)", len(triples) - len(todo), len(triples),
                      log_path.name)
-        fresh = run_episodes(cfg, todo, on_row=rowlog.append) if todo else pd.DataFrame(columns=COLUMNS)
+        if not todo:
+            fresh = pd.DataFrame(columns=COLUMNS)
+        elif cfg.eval.get("engine", "local") == "ray":
+            fresh = run_on_ray(cfg, todo, on_row=rowlog.append)
+        else:
+            fresh = run_episodes(cfg, todo, on_row=rowlog.append)
         new = {row_key(r): r for r in fresh.to_dict("records")}
         df = pd.DataFrame([new.get(t) or done[t] for t in triples], columns=COLUMNS)
         description = _describe(cfg)
-        if cfg.eval.shard:
+        if shard:
             import io
 
             buf = io.BytesIO()
             df.to_parquet(buf, index=False)
-            _atomic_write_bytes(out_dir / "shards" / f"{cfg.eval.shard}.parquet", buf.getvalue())
+            _atomic_write_bytes(out_dir / "shards" / f"{shard}.parquet", buf.getvalue())
             rowlog.remove()
             return metrics_from_rows(df, cfg.suite.name, cfg.agent.name, cfg.profile)
     metrics = metrics_from_rows(df, cfg.suite.name, cfg.agent.name, cfg.profile)
@@ -317,7 +381,35 @@ def _describe(cfg: DictConfig) -> dict | None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return stage_main(run, argv)
+    """``python -m pipelines.evaluate [overrides]``; with ``--multirun`` (``-m``) the overrides are a
+    Hydra sweep run by the configured launcher (``hydra/launcher=joblib`` here, ``submitit_slurm``
+    on a SLURM cluster), e.g. shards: ``-m eval.shard_count=4 eval.shard_index=0,1,2,3``."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if "--multirun" in args or "-m" in args:
+        return multirun([a for a in args if a not in ("--multirun", "-m")])
+    return stage_main(run, args)
+
+
+def multirun(overrides: Sequence[str]) -> int:
+    """Run a Hydra sweep of evaluations through Hydra's own launcher machinery (no cwd change; the
+    sweep's bookkeeping goes to ``hydra.sweep.dir``, reports/eval/.hydra by default)."""
+    import hydra
+
+    from pipelines.config import CONF_DIR, validate
+
+    @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
+    def _job(cfg: DictConfig) -> None:
+        plain = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
+        validate(plain)
+        run(plain)
+
+    saved = sys.argv
+    sys.argv = [saved[0], "--multirun", *overrides]
+    try:
+        _job()
+    finally:
+        sys.argv = saved
+    return 0
 
 
 if __name__ == "__main__":

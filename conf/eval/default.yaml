@@ -19,3 +19,14 @@ limits:
   memory_mb: 4096     # resident memory of a worker (killed -> budget_exceeded)
 resume: true          # rows are logged as episodes finish; a rerun of the same config and code skips
                       # what is done and retries only llm_error episodes
+# Shards and fan-out. Shard k of n (shard_index / shard_count) takes every n-th episode of the
+# selection and writes shards/<k>-of-<n>.parquet; `eval.merge=true` combines them. Any Hydra
+# launcher runs shards in parallel: `python -m pipelines.evaluate -m hydra/launcher=joblib
+# eval.shard_count=2 eval.shard_index=0,1` (submitit_slurm on a cluster).
+shard_index: 0
+shard_count: 1
+engine: local         # local (worker processes on this machine) | ray (Ray tasks, one shard each)
+ray:
+  address: null       # null: start a local Ray instance; "auto" or ray://host:port: an existing cluster
+  num_cpus: null      # CPUs of a local instance (null: all)
+  shards: null        # Ray tasks (null: one per CPU of the cluster)
