@@ -300,6 +300,7 @@ stages:
         - llm
       outs:
         - reports/eval/${item.suite}/${item.agent}/episodes.parquet
+        - reports/eval/${item.suite}/${item.agent}/keyframes
       metrics:
         - reports/eval/${item.suite}/${item.agent}/metrics.json:
             cache: false
@@ -309,18 +310,26 @@ stages:
     deps:
       - pipelines/report.py
       - reports/eval/vima/oracle/episodes.parquet
+      - reports/eval/vima/oracle/keyframes
       - reports/eval/vima/ramp/episodes.parquet
+      - reports/eval/vima/ramp/keyframes
       - reports/eval/vima/ramp_no_coarse/episodes.parquet
+      - reports/eval/vima/ramp_no_coarse/keyframes
       - reports/eval/vima/ramp_no_rewriter/episodes.parquet
+      - reports/eval/vima/ramp_no_rewriter/keyframes
       - reports/eval/vima/ramp_no_reorder/episodes.parquet
+      - reports/eval/vima/ramp_no_reorder/keyframes
       - reports/eval/vima/ramp_no_ramp/episodes.parquet
+      - reports/eval/vima/ramp_no_ramp/keyframes
       - reports/eval/ravens/oracle/episodes.parquet
+      - reports/eval/ravens/oracle/keyframes
       - reports/metrics/index.json
     params:
       - report
     outs:
       - reports/tables
       - reports/figures/eval
+      - reports/index.html
     metrics:
       - reports/metrics/report.json:
           cache: false

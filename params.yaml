@@ -89,6 +89,7 @@ eval:
   log_mcap: false
   segmentation: false
   render_assets: true
+  keyframes: 2
   workers: auto
   limits:
     wall_s: 60
@@ -110,6 +111,7 @@ report:
   index_metrics: reports/metrics/index.json
   agents: all
   ci_level: 0.95
+  html: reports/index.html
 retrieval:
   method: tfidf
   coarse_k: 5

@@ -15,6 +15,16 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1' || ! ldconfig -p 2>/dev/nul
   fi
 fi
 
+# 1b. Headless Chromium: the HTML report's test opens reports/index.html in it.
+if ! command -v chromium >/dev/null && ! command -v chromium-browser >/dev/null; then
+  if command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
+    echo "setup: installing chromium (headless browser for the HTML report's test)"
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null
+  else
+    echo "setup: warning: chromium not found and cannot apt-get install it; the HTML report test will fail" >&2
+  fi
+fi
+
 # 2. Python >= 3.12 (lerobot 0.6 needs it). .python-version selects pyenv's 3.12.1 here.
 PY=""
 for cand in python3.12 python3 python; do

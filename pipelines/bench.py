@@ -125,7 +125,7 @@ def bench_eval(episodes: int, agent: str = "ramp", workers: tuple[int, ...] = (1
     from pipelines import evaluate
     from pipelines.config import compose
 
-    sel = [f"agent={agent}", f"eval.episodes={episodes}"]
+    sel = [f"agent={agent}", f"eval.episodes={episodes}", "eval.keyframes=0"]
     triples = evaluate.selection(compose(sel))
     out: dict = {"agent": agent, "episodes": len(triples), "runs": {}}
     rows = {}

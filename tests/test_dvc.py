@@ -34,11 +34,14 @@ def test_every_agent_config_and_every_suite_is_evaluated():
 
 
 def test_report_reads_exactly_the_grid_outputs():
-    outs = {f"reports/eval/{i['suite']}/{i['agent']}/episodes.parquet" for i in _grid().values()}
+    outs = {f"reports/eval/{i['suite']}/{i['agent']}/{f}" for i in _grid().values()
+            for f in ("episodes.parquet", "keyframes")}
     deps = {d for d in DVC["stages"]["report"]["deps"] if str(d).startswith("reports/eval/")}
     assert deps == outs
     stage = DVC["stages"]["evaluate"]["do"]
-    assert stage["outs"] == ["reports/eval/${item.suite}/${item.agent}/episodes.parquet"]
+    assert stage["outs"] == ["reports/eval/${item.suite}/${item.agent}/episodes.parquet",
+                             "reports/eval/${item.suite}/${item.agent}/keyframes"]
+    assert "reports/index.html" in DVC["stages"]["report"]["outs"]
     assert "suite=${item.suite}" in stage["cmd"] and "agent=${item.agent}" in stage["cmd"]
 
 

@@ -9,7 +9,7 @@ import pytest
 from pipelines import evaluate
 from pipelines.config import CONF_DIR, ROOT, compose
 
-SEL = ["eval.episodes=2", "eval.tasks=[rotate,twist,follow_order]", "eval.levels=[L1,L2]"]
+SEL = ["eval.episodes=2", "eval.tasks=[rotate,twist,follow_order]", "eval.levels=[L1,L2]", "eval.keyframes=0"]
 
 
 def _serial():

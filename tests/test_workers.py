@@ -81,7 +81,8 @@ def test_a_hostile_episode_becomes_a_row_and_the_run_goes_on(tmp_path, mode, lim
 
 
 def test_rows_are_the_same_for_any_number_of_workers(tmp_path):
-    sel = ["eval.episodes=3", "eval.tasks=[rotate,visual_manipulation,follow_order]", "eval.levels=[L1,L2]"]
+    sel = ["eval.episodes=3", "eval.tasks=[rotate,visual_manipulation,follow_order]", "eval.levels=[L1,L2]",
+           "eval.keyframes=0"]
     serial = evaluate.run_episodes(compose([*sel, "eval.workers=0"]), evaluate.selection(compose(sel)))
     parallel = evaluate.run_episodes(compose([*sel, "eval.workers=2"]), evaluate.selection(compose(sel)))
     assert len(serial) == 18

@@ -10,6 +10,7 @@ out_root: reports/eval
 log_mcap: false       # write one MCAP rollout log per episode (datasets issue)
 segmentation: false   # render segmentation observations (agents that need them turn it on)
 render_assets: true   # render prompt images at reset
+keyframes: 2          # key-frame strips (top camera after every action) of the first N seeds per task and level
 # Episodes run in worker processes that are killed past their limits, so a runaway program, a
 # memory bomb or a simulator crash becomes a row (timeout / budget_exceeded / crashed), never a hang.
 workers: auto         # worker processes: auto = the machine's cores; 0 = in this process (no isolation)

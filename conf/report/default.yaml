@@ -6,3 +6,4 @@ summary: reports/metrics/report.json   # per-agent level averages (dvc metrics)
 index_metrics: reports/metrics/index.json   # retrieval accuracy -> reports/tables/retrieval.md
 agents: all           # "all" or a list of agent names found under eval_root/<suite>/
 ci_level: 0.95        # Wilson interval
+html: reports/index.html   # the static HTML page (all tables, figures, key frames)

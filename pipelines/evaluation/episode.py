@@ -17,6 +17,7 @@ Example:
 from __future__ import annotations
 
 import logging
+import os
 import time
 import traceback
 from pathlib import Path
@@ -61,12 +62,58 @@ def _is_llm_error(exc: BaseException) -> bool:
     return False
 
 
+def keyframes_path(out_root: str | Path | None, suite: str, agent: str, task: str, level: str, seed: int,
+                   eval_cfg: dict[str, Any]) -> Path | None:
+    """Where the key-frame strip of this episode goes, or None when it is not recorded (only the
+    first ``eval.keyframes`` seeds of each (task, level) are)."""
+    n = int(eval_cfg.get("keyframes", 0) or 0)
+    if n <= 0 or not 0 <= int(seed) - int(eval_cfg.get("seed_start", 0)) < n:
+        return None
+    from pipelines.config import ROOT
+
+    root = Path(out_root or "reports/eval")
+    root = root if root.is_absolute() else ROOT / root
+    return root / suite / agent / "keyframes" / f"{task}__{level}__{int(seed)}.png"
+
+
+class _KeyFrames:
+    """Collects the top camera at reset and after every action (half size) while attached."""
+
+    def __init__(self, env, obs: dict):
+        self.env, self.frames = env, [obs["rgb_top"][::2, ::2]]
+        self._orig = env.step
+
+        def step(action):
+            out = self._orig(action)
+            self.frames.append(out[0]["rgb_top"][::2, ::2])
+            return out
+
+        self._step = step
+        env.step = step
+
+    def detach(self) -> None:
+        if self.env.__dict__.get("step") is self._step:  # only our own hook
+            self.env.__dict__.pop("step", None)
+
+    def save(self, path: Path) -> None:
+        import numpy as np
+        from PIL import Image
+
+        gap = np.full((self.frames[0].shape[0], 2, 3), 255, np.uint8)
+        strip = np.concatenate([x for f in self.frames for x in (f, gap)][:-1], axis=1)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+        Image.fromarray(strip).save(tmp, format="PNG")
+        os.replace(tmp, path)
+
+
 def run_episode_row(suite, world_config, eval_cfg: dict[str, Any], agent, envs: dict, task: str, level: str,
                     seed: int, out_root: str | Path | None = None) -> dict[str, Any]:
     """Run ``agent`` on (task, level, seed) of ``suite``; never raises (a failure is a row).
 
     ``envs`` caches one env per (task, level) across calls; ``eval_cfg`` holds ``segmentation``,
-    ``render_assets`` and ``log_mcap`` (MCAP logs go under ``out_root/<suite>``).
+    ``render_assets``, ``log_mcap`` (MCAP logs go under ``out_root/<suite>``) and ``keyframes``
+    (a strip of top-camera frames, one per action, for the first seeds: :func:`keyframes_path`).
     """
     from pipelines.datasets.mcap_log import McapRecorder, episode_log_path
     from pipelines.tasks.env import TabletopEnv
@@ -74,7 +121,7 @@ def run_episode_row(suite, world_config, eval_cfg: dict[str, Any], agent, envs: 
     row = new_row(suite.name, task, level, seed, agent.name)
     row["outcome"] = "crashed"
     t0 = time.perf_counter()
-    rec = None
+    rec = keys = None
     try:
         key = (task, level)
         if key not in envs:
@@ -84,12 +131,20 @@ def run_episode_row(suite, world_config, eval_cfg: dict[str, Any], agent, envs: 
         env = envs[key]
         obs, info = env.reset(seed=int(seed))
         row["horizon"], row["prompt"] = env.episode.horizon, env.episode.text_prompt
+        kpath = keyframes_path(out_root, suite.name, agent.name, task, level, seed, eval_cfg)
+        keys = _KeyFrames(env, obs) if kpath is not None else None
         if eval_cfg.get("log_mcap"):  # a Foxglove-readable rollout log per episode
             rec = McapRecorder(episode_log_path(Path(out_root or "reports/eval") / suite.name, agent.name, task,
                                                 level, seed), agent=agent.name).attach(env, obs)
-        res = agent.run_episode(env, obs, info)
-        if rec is not None:
-            rec.finish(res)
+        try:
+            res = agent.run_episode(env, obs, info)
+            if rec is not None:
+                rec.finish(res)  # gives the env back its step as it found it (ours)
+        finally:
+            if keys is not None:
+                keys.detach()
+        if keys is not None:
+            keys.save(kpath)
         row.update(success=bool(res.success), score=float(res.score), steps=int(res.steps),
                    outcome=res.outcome, reason=res.reason, program_hash=res.program_hash)
     except Exception as exc:  # noqa: BLE001 - one broken episode must not end the run

@@ -19,7 +19,7 @@ selection, so the rows are the same, in the same order, whatever the number of w
 Example:
     >>> from pipelines.config import compose
     >>> from omegaconf import OmegaConf
-    >>> cfg = compose(["eval.tasks=[rotate]", "eval.levels=[L1]"])
+    >>> cfg = compose(["eval.tasks=[rotate]", "eval.levels=[L1]", "eval.keyframes=0"])
     >>> pool = EpisodePool(OmegaConf.to_container(cfg), workers=1, limits=Limits(wall_s=60))
     >>> rows = {}
     >>> pool.run([(0, "rotate", "L1", 100000)], lambda k, row: rows.update({k: row}))
