@@ -282,6 +282,7 @@ stages:
       cmd: python -m pipelines.evaluate --params params.yaml suite=${item.suite} agent=${item.agent}
       deps:
         - pipelines/evaluate.py
+        - pipelines/evaluation
         - pipelines/config.py
         - pipelines/agents
         - pipelines/tasks
@@ -309,6 +310,7 @@ stages:
     cmd: python -m pipelines.report --params params.yaml
     deps:
       - pipelines/report.py
+      - pipelines/evaluation/html.py
       - reports/eval/vima/oracle/episodes.parquet
       - reports/eval/vima/oracle/keyframes
       - reports/eval/vima/ramp/episodes.parquet

@@ -245,7 +245,7 @@ def _page_run(page, df, suite, agent, numbered, caption, headline, success, succ
     page.section(f"{suite.name} / {agent}", 3)
     def named(t: pd.DataFrame) -> pd.DataFrame:
         t = t.rename(columns={c: f"{numbered[c]} {c}" for c in t.columns if c in numbered})
-        t.columns.name, t.index.name = None, suite.level_label
+        t.columns.name, t.index.name = suite.level_label, None  # the label sits in the corner cell
         return t
 
     page.table(named(headline), caption)

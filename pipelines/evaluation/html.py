@@ -34,6 +34,7 @@ figure { margin: 0.4em 0 1em; } figcaption { font-size: 0.8em; color: #555; }
 img { max-width: 100%; image-rendering: pixelated; }
 .strip img { height: 64px; max-width: none; } .strip { overflow-x: auto; }
 .pair { display: grid; grid-template-columns: 1fr 1fr; gap: 1em; }
+.wide { overflow-x: auto; }
 details { margin: 0.5em 0 1em; } pre { font-size: 0.8em; background: #f6f6f6; padding: 0.6em; overflow-x: auto; }
 """
 
@@ -55,7 +56,7 @@ class HtmlReport:
     def table(self, df: pd.DataFrame, caption: str, digits: int = 1) -> None:
         body = df.to_html(float_format=lambda v: f"{v:.{digits}f}", na_rep="-", border=0, escape=True)
         body = body.replace('<table class="dataframe">', f"<table><caption>{html.escape(caption)}</caption>", 1)
-        self.parts.append(body)
+        self.parts.append(f'<div class="wide">{body}</div>')  # a wide table scrolls, the page does not
 
     def preformatted(self, text: str, summary: str) -> None:
         self.parts.append(f"<details><summary>{html.escape(summary)}</summary><pre>{html.escape(text)}</pre></details>")
