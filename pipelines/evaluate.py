@@ -108,12 +108,10 @@ def _list(x) -> list:
 
 def n_workers(cfg: DictConfig) -> int:
     """``eval.workers``: "auto" = the machine's cores, 0 = episodes in this process (no isolation)."""
-    w = cfg.eval.get("workers", 0)
+    w = cfg.eval.get("workers", 0)  # checked by pipelines.config.validate
     if w in (None, "auto"):
         return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
-    if not isinstance(w, int) or w < 0:
-        raise ValueError(f"eval.workers must be 'auto' or an integer >= 0, got {w!r}")
-    return w
+    return int(w)
 
 
 def limits(cfg: DictConfig):
@@ -181,6 +179,8 @@ def run_on_ray(cfg: DictConfig, triples: Sequence[tuple[str, str, int]], on_row=
     """
     import ray
 
+    from pipelines.evaluation.rowlog import row_key
+
     rc = cfg.eval.get("ray") or {}
     started = not ray.is_initialized()
     if started:
@@ -198,7 +198,7 @@ def run_on_ray(cfg: DictConfig, triples: Sequence[tuple[str, str, int]], on_row=
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
             for row in ray.get(done[0]):
-                rows[(row["task"], row["level"], int(row["seed"]))] = row
+                rows[row_key(row)] = row
                 if on_row is not None:
                     on_row(row)
     finally:

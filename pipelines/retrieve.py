@@ -135,27 +135,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     codebase: str | Path = DEFAULT_CODEBASE
     positional: list[str] = []
     overrides: list[str] = []
-    queries_file: str | None = None
+    paths: dict[str, str] = {}  # --file / --codebase, each followed by a path (or given as --opt=path)
     i = 0
     while i < len(args):
         arg = args[i]
         if arg in ("-h", "--help"):
             print(__doc__)
             return 0
-        if arg == "--file":
+        if arg in ("--file", "--codebase"):
             if i + 1 >= len(args):
-                print("error: --file needs a path", file=sys.stderr)
+                print(f"error: {arg} needs a path", file=sys.stderr)
                 return 2
-            queries_file, i = args[i + 1], i + 2
+            paths[arg], i = args[i + 1], i + 2
             continue
-        if arg == "--codebase":
-            if i + 1 >= len(args):
-                print("error: --codebase needs a path", file=sys.stderr)
-                return 2
-            codebase, i = args[i + 1], i + 2
-            continue
-        if arg.startswith("--codebase="):
-            codebase = arg.split("=", 1)[1]
+        if arg.startswith(("--file=", "--codebase=")):
+            opt, value = arg.split("=", 1)
+            paths[opt] = value
         elif "=" in arg and not arg.startswith("-") and " " not in arg.split("=", 1)[0]:
             overrides.append(arg)
         elif arg.startswith("-"):
@@ -164,6 +159,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             positional.append(arg)
         i += 1
+    codebase = paths.get("--codebase", codebase)
+    queries_file = paths.get("--file")
     one_query = queries_file is None and len(positional) == 1
     many_queries = queries_file is not None and not positional
     if not (one_query or many_queries):

@@ -118,8 +118,7 @@ def run_episode_row(suite, world_config, eval_cfg: dict[str, Any], agent, envs: 
     from pipelines.datasets.mcap_log import McapRecorder, episode_log_path
     from pipelines.tasks.env import TabletopEnv
 
-    row = new_row(suite.name, task, level, seed, agent.name)
-    row["outcome"] = "crashed"
+    row = new_row(suite.name, task, level, seed, agent.name)  # outcome "crashed" until the agent reports
     t0 = time.perf_counter()
     rec = keys = None
     try:
