@@ -286,8 +286,8 @@ def _disk(s: float) -> list[Part]:
     # the outer radius grows with the scale, so a bigger disk always holds a smaller one
     r_in, r_out, hz = 0.014, 0.03 * s, 0.01
     mid, thick = (r_in + r_out) / 2, r_out - r_in
-    # 8 wall segments: stacked disks touch box to box, and with 12 segments an oracle episode ran
-    # about 2.5x slower (contacts dominate the step)
+    # 8 wall segments: stacked disks touch box to box and contacts dominate the step; 12 segments
+    # made hanoi's oracle episodes several times slower (`python -m pipelines.bench sim` measures it)
     return _ring_wall(mid, thick, 2 * hz, 8, 0.0)
 
 
