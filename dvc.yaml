@@ -1,6 +1,10 @@
 # The DAG. Stages read the composed config from params.yaml (DVC's Hydra composition keeps it
 # in sync with conf/ on `dvc exp run`; `python -m pipelines.config > params.yaml` regenerates it).
 # Every stage lists its own code in deps and its own parameter keys in params.
+# Metrics: each stage run declares one small headline file, reports/metrics/<stage>.json (a few numbers
+# named <stage>.<name>, pipelines/headline.py; at most 80 for the whole DAG, tests/test_dvc.py counts
+# them), so `dvc exp show` and `dvc metrics diff` stay readable. The detailed figures (per task, per
+# split, per kind) are ordinary outputs that the report reads. Plots: at the end of this file.
 stages:
   scenes:
     cmd: python -m pipelines.scenes --params params.yaml
@@ -19,8 +23,10 @@ stages:
       - suite
     outs:
       - data/scenes
-    metrics:
       - reports/data/scenes.json:
+          cache: false
+    metrics:
+      - reports/metrics/scenes.json:
           cache: false
 
   refexp:
@@ -37,8 +43,10 @@ stages:
       - refexp
     outs:
       - data/refexp
-    metrics:
       - reports/data/refexp.json:
+          cache: false
+    metrics:
+      - reports/metrics/refexp.json:
           cache: false
 
   demos:
@@ -59,8 +67,10 @@ stages:
       - profile
     outs:
       - data/demos
-    metrics:
       - reports/data/demos.json:
+          cache: false
+    metrics:
+      - reports/metrics/demos.json:
           cache: false
 
   demos_heldout:
@@ -68,7 +78,8 @@ stages:
     # textures): the captioner's and reward's out-of-distribution test sets, never trained on
     cmd: >-
       python -m pipelines.demos --params params.yaml demos.out_dir=data/demos_heldout
-      demos.metrics=reports/data/demos_heldout.json demos.levels=[L2,L3] demos.episodes=3
+      demos.metrics=reports/data/demos_heldout.json demos.headline=reports/metrics/demos_heldout.json
+      demos.levels=[L2,L3] demos.episodes=3
       demos.seed_start=50000 demos.mcap_per_task=0
     deps:
       - pipelines/demos.py
@@ -85,8 +96,10 @@ stages:
       - profile
     outs:
       - data/demos_heldout
-    metrics:
       - reports/data/demos_heldout.json:
+          cache: false
+    metrics:
+      - reports/metrics/demos_heldout.json:
           cache: false
 
   demos_ravens:
@@ -95,7 +108,8 @@ stages:
     # and an imitation-learning actor (MultiReAct)
     cmd: >-
       python -m pipelines.demos --params params.yaml suite=ravens demos.out_dir=data/demos_ravens
-      demos.metrics=reports/data/demos_ravens.json demos.repo_id=local/ravens_demos demos.levels=[seen]
+      demos.metrics=reports/data/demos_ravens.json demos.headline=reports/metrics/demos_ravens.json
+      demos.repo_id=local/ravens_demos demos.levels=[seen]
       demos.episodes=${demos.ravens_episodes}
     deps:
       - pipelines/demos.py
@@ -112,8 +126,10 @@ stages:
       - profile
     outs:
       - data/demos_ravens
-    metrics:
       - reports/data/demos_ravens.json:
+          cache: false
+    metrics:
+      - reports/metrics/demos_ravens.json:
           cache: false
 
   pretrain_vision:
@@ -130,16 +146,12 @@ stages:
       - seed
     outs:
       - models/vision
-      - reports/figures/vision_learning_curve.png
       - reports/curves/vision_learning_curve.json
       - reports/curves/vision_learning_curve.csv
-    plots:
-      - reports/curves/vision_learning_curve_train.csv:
-          cache: false
-          x: step
-      - reports/curves/vision_learning_curve_eval.csv:
-          cache: false
-          x: step
+    plots:  # cached, so `dvc plots diff` finds them at any experiment; drawn by the top-level plots below
+      - reports/figures/vision_learning_curve.png
+      - reports/curves/vision_learning_curve_train.csv
+      - reports/curves/vision_learning_curve_eval.csv
     metrics:
       - reports/metrics/vision.json:
           cache: false
@@ -165,16 +177,12 @@ stages:
       - profile
     outs:
       - models/gcmp
-      - reports/figures/gcmp_learning_curve.png
       - reports/curves/gcmp_learning_curve.json
       - reports/curves/gcmp_learning_curve.csv
-    plots:
-      - reports/curves/gcmp_learning_curve_train.csv:
-          cache: false
-          x: step
-      - reports/curves/gcmp_learning_curve_eval.csv:
-          cache: false
-          x: step
+    plots:  # cached, so `dvc plots diff` finds them at any experiment; drawn by the top-level plots below
+      - reports/figures/gcmp_learning_curve.png
+      - reports/curves/gcmp_learning_curve_train.csv
+      - reports/curves/gcmp_learning_curve_eval.csv
     metrics:
       - reports/metrics/gcmp.json:
           cache: false
@@ -199,16 +207,12 @@ stages:
       - profile
     outs:
       - models/captioner
-      - reports/figures/captioner_learning_curve.png
       - reports/curves/captioner_learning_curve.json
       - reports/curves/captioner_learning_curve.csv
-    plots:
-      - reports/curves/captioner_learning_curve_train.csv:
-          cache: false
-          x: step
-      - reports/curves/captioner_learning_curve_eval.csv:
-          cache: false
-          x: step
+    plots:  # cached, so `dvc plots diff` finds them at any experiment; drawn by the top-level plots below
+      - reports/figures/captioner_learning_curve.png
+      - reports/curves/captioner_learning_curve_train.csv
+      - reports/curves/captioner_learning_curve_eval.csv
     metrics:
       - reports/metrics/captioner.json:
           cache: false
@@ -233,16 +237,12 @@ stages:
       - profile
     outs:
       - models/reward
-      - reports/figures/reward_learning_curve.png
       - reports/curves/reward_learning_curve.json
       - reports/curves/reward_learning_curve.csv
-    plots:
-      - reports/curves/reward_learning_curve_train.csv:
-          cache: false
-          x: step
-      - reports/curves/reward_learning_curve_eval.csv:
-          cache: false
-          x: step
+    plots:  # cached, so `dvc plots diff` finds them at any experiment; drawn by the top-level plots below
+      - reports/figures/reward_learning_curve.png
+      - reports/curves/reward_learning_curve_train.csv
+      - reports/curves/reward_learning_curve_eval.csv
     metrics:
       - reports/metrics/reward.json:
           cache: false
@@ -262,6 +262,8 @@ stages:
       - suite
     outs:
       - data/index
+      - reports/data/index.json:
+          cache: false
     metrics:
       - reports/metrics/index.json:
           cache: false
@@ -286,8 +288,10 @@ stages:
       - llm
     outs:
       - data/enriched
-    metrics:
       - reports/data/enriched.json:
+          cache: false
+    metrics:
+      - reports/metrics/enrich.json:
           cache: false
 
   evaluate:
@@ -329,8 +333,10 @@ stages:
       outs:
         - reports/eval/${item.suite}/${item.agent}/episodes.parquet
         - reports/eval/${item.suite}/${item.agent}/keyframes
+        - reports/eval/${item.suite}/${item.agent}/metrics.json:  # per task and level (the report reads it)
+            cache: false
       metrics:
-        - reports/eval/${item.suite}/${item.agent}/metrics.json:
+        - reports/metrics/eval/${item.suite}-${item.agent}.json:
             cache: false
 
   evaluate_learned:
@@ -363,8 +369,10 @@ stages:
       outs:
         - reports/eval/${item.suite}/${item.agent}/episodes.parquet
         - reports/eval/${item.suite}/${item.agent}/keyframes
+        - reports/eval/${item.suite}/${item.agent}/metrics.json:  # per task and level (the report reads it)
+            cache: false
       metrics:
-        - reports/eval/${item.suite}/${item.agent}/metrics.json:
+        - reports/metrics/eval/${item.suite}-${item.agent}.json:
             cache: false
 
   evaluate_enriched:
@@ -394,13 +402,18 @@ stages:
     outs:
       - reports/eval/vima/ramp_enriched/episodes.parquet
       - reports/eval/vima/ramp_enriched/keyframes
-    metrics:
       - reports/eval/vima/ramp_enriched/metrics.json:
+          cache: false
+    metrics:
+      - reports/metrics/eval/vima-ramp_enriched.json:
           cache: false
 
   evaluate_sweep:
     # RoboMP² Tables 4-5 as success rates: RAMP with another coarse scorer or lambda (`ramp` itself is
-    # tfidf, lambda 0.25), eval.sweep_episodes seeds per task and level. Runs ramp_sweep_<scorer>_lam<lambda>.
+    # tfidf, lambda 0.25), sweep.episodes seeds per task and level. Runs ramp_sweep_<scorer>_lam<lambda>.
+    # No headline file per run: the report's headline has each run's success (sweep.<scorer>_lam<100 lambda>).
+    # Its eval keys are listed one by one: eval.episodes and eval.keyframes are overridden here, so changing
+    # them must not rerun the sweep. (An interactive sweep goes through DVC's queue: README, "Sweeps".)
     foreach:
       tfidf-lam0: {method: tfidf, lam: 0}
       tfidf-lam0.5: {method: tfidf, lam: 0.5}
@@ -412,7 +425,7 @@ stages:
       cmd: >-
         python -m pipelines.evaluate --params params.yaml suite=vima agent=ramp
         agent.name=ramp_sweep_${item.method}_lam${item.lam} retrieval.method=${item.method}
-        retrieval.lam=${item.lam} eval.episodes=${eval.sweep_episodes} eval.keyframes=0
+        retrieval.lam=${item.lam} eval.episodes=${sweep.episodes} eval.keyframes=0 eval.headline=null
       deps:
         - pipelines/evaluate.py
         - pipelines/evaluation
@@ -425,7 +438,24 @@ stages:
         - codebase
         - conf/agent/ramp.yaml
       params:
-        - eval
+        - sweep
+        - eval.seed_start
+        - eval.tasks
+        - eval.levels
+        - eval.shard
+        - eval.merge
+        - eval.out_root
+        - eval.log_mcap
+        - eval.segmentation
+        - eval.render_assets
+        - eval.instructions
+        - eval.workers
+        - eval.limits
+        - eval.resume
+        - eval.shard_index
+        - eval.shard_count
+        - eval.engine
+        - eval.ray
         - sim
         - suite
         - profile
@@ -434,61 +464,63 @@ stages:
       outs:
         - reports/eval/vima/ramp_sweep_${item.method}_lam${item.lam}/episodes.parquet
         - reports/eval/vima/ramp_sweep_${item.method}_lam${item.lam}/keyframes
-      metrics:
         - reports/eval/vima/ramp_sweep_${item.method}_lam${item.lam}/metrics.json:
             cache: false
 
   report:
+    # reads every run under reports/eval (the whole folder is its dependency: one column in `dvc exp show`,
+    # and a run left there by hand is seen, as the report would use it); .dvcignore leaves out the
+    # bookkeeping there (row logs, shards, Hydra's folders)
     cmd: python -m pipelines.report --params params.yaml
     deps:
       - pipelines/report.py
-      - pipelines/evaluation/html.py
-      - reports/eval/vima/oracle/episodes.parquet
-      - reports/eval/vima/oracle/keyframes
-      - reports/eval/vima/ramp/episodes.parquet
-      - reports/eval/vima/ramp/keyframes
-      - reports/eval/vima/ramp_no_coarse/episodes.parquet
-      - reports/eval/vima/ramp_no_coarse/keyframes
-      - reports/eval/vima/ramp_no_rewriter/episodes.parquet
-      - reports/eval/vima/ramp_no_rewriter/keyframes
-      - reports/eval/vima/ramp_no_reorder/episodes.parquet
-      - reports/eval/vima/ramp_no_reorder/keyframes
-      - reports/eval/vima/ramp_no_ramp/episodes.parquet
-      - reports/eval/vima/ramp_no_ramp/keyframes
-      - reports/eval/ravens/oracle/episodes.parquet
-      - reports/eval/ravens/oracle/keyframes
-      - reports/eval/vima/ramp_classical/episodes.parquet
-      - reports/eval/vima/ramp_classical/keyframes
-      - reports/eval/vima/cap/episodes.parquet
-      - reports/eval/vima/cap/keyframes
-      - reports/eval/vima/i2a/episodes.parquet
-      - reports/eval/vima/i2a/keyframes
-      - reports/eval/vima/robomp2/episodes.parquet
-      - reports/eval/vima/robomp2/keyframes
-      - reports/eval/vima/ramp_enriched/episodes.parquet
-      - reports/eval/vima/ramp_enriched/keyframes
-      - reports/eval/vima/ramp_sweep_tfidf_lam0/episodes.parquet
-      - reports/eval/vima/ramp_sweep_tfidf_lam0/keyframes
-      - reports/eval/vima/ramp_sweep_tfidf_lam0.5/episodes.parquet
-      - reports/eval/vima/ramp_sweep_tfidf_lam0.5/keyframes
-      - reports/eval/vima/ramp_sweep_tfidf_lam0.75/episodes.parquet
-      - reports/eval/vima/ramp_sweep_tfidf_lam0.75/keyframes
-      - reports/eval/vima/ramp_sweep_tfidf_lam1/episodes.parquet
-      - reports/eval/vima/ramp_sweep_tfidf_lam1/keyframes
-      - reports/eval/vima/ramp_sweep_bm25_lam0.25/episodes.parquet
-      - reports/eval/vima/ramp_sweep_bm25_lam0.25/keyframes
-      - reports/eval/vima/ramp_sweep_sbert_lam0.25/episodes.parquet
-      - reports/eval/vima/ramp_sweep_sbert_lam0.25/keyframes
-      - reports/metrics/index.json
-      - reports/data/enriched.json
       - pipelines/paper_tables.py
+      - pipelines/evaluation/html.py
       - pipelines/published
+      - pipelines/headline.py
+      - reports/eval
+      - reports/data/index.json
+      - reports/data/enriched.json
     params:
       - report
     outs:
       - reports/tables
-      - reports/figures/eval
       - reports/index.html
+    plots:
+      - reports/figures/eval  # one heat map per run (image plots)
     metrics:
       - reports/metrics/report.json:
           cache: false
+
+# `dvc plots show` draws the images above as they are and these CSV curves with DVC's `linear` template;
+# .dvc/config points it at .dvc/plots/offline.html, a page template with Vega inlined, so the page needs
+# no network (DVC's default page loads Vega from a CDN).
+plots:
+  - training loss:
+      template: linear
+      x: step
+      y:
+        reports/curves/vision_learning_curve_train.csv: loss
+        reports/curves/gcmp_learning_curve_train.csv: loss
+        reports/curves/captioner_learning_curve_train.csv: loss
+        reports/curves/reward_learning_curve_train.csv: loss
+  - vision tower, val per-object accuracy:
+      template: linear
+      x: step
+      y:
+        reports/curves/vision_learning_curve_eval.csv: [val_shape_object_acc, val_texture_object_acc, val_colour_object_acc]
+  - GCMP, val mAP@0.5:
+      template: linear
+      x: step
+      y:
+        reports/curves/gcmp_learning_curve_eval.csv: [val_simple_mAP@0.5, val_complex_mAP@0.5]
+  - captioner, held-out accuracy:
+      template: linear
+      x: step
+      y:
+        reports/curves/captioner_learning_curve_eval.csv: [test_id_sub_instruction_accuracy, test_id_exact_match]
+  - reward, held-out agreement:
+      template: linear
+      x: step
+      y:
+        reports/curves/reward_learning_curve_eval.csv: test_id_agreement

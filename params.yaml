@@ -80,13 +80,13 @@ agent:
   _target_: pipelines.agents.oracle.OracleAgent
 eval:
   episodes: 10
-  sweep_episodes: 3
   seed_start: 100000
   tasks: all
   levels: all
   shard: null
   merge: false
   out_root: reports/eval
+  headline: reports/metrics/eval
   log_mcap: false
   segmentation: false
   render_assets: true
@@ -105,12 +105,15 @@ eval:
     address: null
     num_cpus: null
     shards: null
+sweep:
+  episodes: 3
 report:
   eval_root: reports/eval
   tables_dir: reports/tables
   figures_dir: reports/figures/eval
-  summary: reports/metrics/report.json
-  index_metrics: reports/metrics/index.json
+  summary: reports/tables/summary.json
+  headline: reports/metrics/report.json
+  index_metrics: reports/data/index.json
   enriched_metrics: reports/data/enriched.json
   gcmp_metrics: reports/metrics/gcmp.json
   agents: all
@@ -132,7 +135,8 @@ retrieval:
 index:
   codebase: codebase
   out_dir: data/index
-  metrics: reports/metrics/index.json
+  metrics: reports/data/index.json
+  headline: reports/metrics/index.json
   episodes: 5
   seed_start: 0
   lambdas:
@@ -155,12 +159,14 @@ enrich:
   method: rules
   out: data/enriched/instructions.jsonl
   metrics: reports/data/enriched.json
+  headline: reports/metrics/enrich.json
 llm:
   kind: offline
   cache_only: false
 scenes:
   out_dir: data/scenes
   metrics: reports/data/scenes.json
+  headline: reports/metrics/scenes.json
   shard_size: 500
   settle: true
   in_distribution:
@@ -206,6 +212,7 @@ refexp:
   out_dir: data/refexp
   scenes_dir: data/scenes
   metrics: reports/data/refexp.json
+  headline: reports/metrics/refexp.json
   seed: 0
   per_scene:
     name: 2
@@ -232,6 +239,7 @@ refexp:
 demos:
   out_dir: data/demos
   metrics: reports/data/demos.json
+  headline: reports/metrics/demos.json
   repo_id: local/vima_demos
   episodes: 32
   tasks: all
@@ -251,7 +259,7 @@ demos:
 pretrain_vision:
   scenes_dir: data/scenes
   out_dir: models/vision
-  metrics: reports/metrics/vision.json
+  headline: reports/metrics/vision.json
   checkpoint_dir: .checkpoints/pretrain_vision
   curve: reports/curves/vision_learning_curve
   figure: reports/figures/vision_learning_curve.png
@@ -292,7 +300,7 @@ gcmp:
   refexp_dir: data/refexp
   scenes_dir: data/scenes
   out_dir: models/gcmp
-  metrics: reports/metrics/gcmp.json
+  headline: reports/metrics/gcmp.json
   checkpoint_dir: .checkpoints/gcmp
   curve: reports/curves/gcmp_learning_curve
   figure: reports/figures/gcmp_learning_curve.png
@@ -418,7 +426,7 @@ captioner:
   repo_id: local/vima_demos
   camera: top
   out_dir: models/captioner
-  metrics: reports/metrics/captioner.json
+  headline: reports/metrics/captioner.json
   checkpoint_dir: .checkpoints/captioner
   curve: reports/curves/captioner_learning_curve
   figure: reports/figures/captioner_learning_curve.png
@@ -517,7 +525,7 @@ reward:
   repo_id: local/vima_demos
   camera: top
   out_dir: models/reward
-  metrics: reports/metrics/reward.json
+  headline: reports/metrics/reward.json
   checkpoint_dir: .checkpoints/reward
   curve: reports/curves/reward_learning_curve
   figure: reports/figures/reward_learning_curve.png

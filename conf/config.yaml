@@ -8,6 +8,7 @@ defaults:
   - suite: vima
   - agent: oracle
   - eval: default
+  - sweep: default
   - report: default
   - retrieval: default
   - index: default

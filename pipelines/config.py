@@ -153,8 +153,11 @@ def parse_cli(argv: Sequence[str]) -> DictConfig:
     return compose(args)
 
 
-def stage_main(run: Callable[[DictConfig], dict], argv: Sequence[str] | None = None) -> int:
-    """Shared entry point: parse, run, print the headline metrics; errors exit 2 with the reason."""
+def stage_main(run: Callable[[DictConfig], dict], argv: Sequence[str] | None = None,
+               headline: Callable[[DictConfig, dict], Any] | None = None) -> int:
+    """Shared entry point: parse, run, write the stage's headline file (``headline(cfg, metrics)`` ->
+    :class:`pipelines.headline.Headline`, the small JSON dvc.yaml declares under ``metrics:``), print it;
+    errors exit 2 with the reason."""
     import logging
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
@@ -175,6 +178,15 @@ def stage_main(run: Callable[[DictConfig], dict], argv: Sequence[str] | None = N
     except ConfigError as exc:
         print(f"config error: {exc}", file=sys.stderr)
         return 2
+    if headline is not None and metrics:  # {}: a non-main process of a distributed run
+        from pipelines import headline as hl
+
+        h = headline(cfg, metrics)
+        path = hl.write(h)
+        if path is not None:
+            print(f"done in {time.time() - t0:.1f} s: {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}: "
+                  + ", ".join(f"{h.key}.{k}={v}" for k, v in h.numbers.items()))
+            return 0
     print(f"done in {time.time() - t0:.1f} s: {_headline(metrics)}")
     return 0
 

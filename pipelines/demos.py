@@ -313,8 +313,19 @@ def run(cfg: DictConfig) -> dict:
     return metrics
 
 
+def headline(cfg: DictConfig, metrics: dict):
+    """``<name>.episodes`` and ``<name>.oracle_success`` (rate), ``<name>`` the headline file's stem (demos,
+    demos_heldout, demos_ravens: one per demos stage); per task: ``demos.metrics``."""
+    from pipelines.headline import Headline, rnd
+
+    path = cfg.demos.get("headline")
+    return Headline(path, Path(path).stem if path else "demos",
+                    {"episodes": metrics.get("episodes"),
+                     "oracle_success": rnd(metrics.get("oracle_success_rate"))})
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    return stage_main(run, argv)
+    return stage_main(run, argv, headline=headline)
 
 
 if __name__ == "__main__":

@@ -159,8 +159,19 @@ def run(cfg: DictConfig) -> dict:
     return metrics
 
 
+def headline(cfg: DictConfig, metrics: dict):
+    """``enrich.original_top1`` and ``enrich.reworded_top1``: RAMP's retrieval top-1 on the original and
+    on the reworded instructions; counts and methods: ``enrich.metrics``."""
+    from pipelines.headline import Headline, rnd
+
+    r = metrics.get("retrieval", {})
+    return Headline(cfg.enrich.get("headline"), "enrich",
+                    {"original_top1": rnd(r.get("original", {}).get("top1")),
+                     "reworded_top1": rnd(r.get("enriched", {}).get("top1"))})
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    return stage_main(run, argv)
+    return stage_main(run, argv, headline=headline)
 
 
 if __name__ == "__main__":

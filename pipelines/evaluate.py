@@ -261,6 +261,38 @@ def metrics_from_rows(df: pd.DataFrame, suite: str, agent: str, profile: str = "
     return out
 
 
+def headline_names(suite_name: str) -> list[str]:
+    """The names of a run's headline numbers: the suite's leading figure per level (vima: success rate
+    ``L1``..``L4``; ravens, scored by partial credit: ``seen_score``, ``unseen_score``)."""
+    from pipelines.tasks import load_suite
+
+    suite = load_suite(suite_name)
+    if suite.scoring == "partial_credit":
+        return [f"{lv}_score" for lv in suite.level_names()]
+    return list(suite.level_names())
+
+
+def headline(cfg: DictConfig, metrics: dict):
+    """The run's numbers for ``dvc exp show`` (``reports/metrics/eval/<suite>-<agent>.json``, key
+    ``<suite>.<agent>``): per level, the mean over its tasks of the success rate (vima) or mean score
+    (ravens) — the "Avg" row of the report's tables, as a fraction. Per-task cells stay in metrics.json.
+    ``eval.headline=null`` (the sweep runs, which the report tabulates) writes none."""
+    from pipelines.headline import Headline, rnd
+    from pipelines.tasks import load_suite
+
+    suite, agent = metrics["suite"], metrics["agent"]
+    root = cfg.eval.get("headline")
+    path = None if root in (None, "null") else Path(root) / f"{suite}-{agent}.json"
+    field = "mean_score" if load_suite(suite).scoring == "partial_credit" else "success_rate"
+    numbers = {}
+    for name in headline_names(suite):
+        level = name.removesuffix("_score")
+        cells = [lv[level][field] for lv in metrics["tasks"].values()
+                 if level in lv and lv[level][field] is not None]
+        numbers[name] = rnd(sum(cells) / len(cells)) if cells else None
+    return Headline(path, f"{suite}.{agent}", numbers)
+
+
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
@@ -419,7 +451,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if "--multirun" in args or "-m" in args:
         return multirun([a for a in args if a not in ("--multirun", "-m")])
-    return stage_main(run, args)
+    return stage_main(run, args, headline=headline)
 
 
 def multirun(overrides: Sequence[str]) -> int:

@@ -142,8 +142,17 @@ def run(cfg: DictConfig) -> dict:
     return metrics
 
 
+def headline(cfg: DictConfig, metrics: dict):
+    """``index.top1`` and ``index.topk``: full RAMP (the configured retriever) on the suite's
+    instructions; per scorer, lambda and ablation: ``index.metrics`` (the report's Tables 4-5)."""
+    from pipelines.headline import Headline, rnd
+
+    full = metrics.get("ablations", {}).get("full", {})
+    return Headline(cfg.index.get("headline"), "index", {"top1": rnd(full.get("top1")), "topk": rnd(full.get("topk"))})
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    return stage_main(run, argv)
+    return stage_main(run, argv, headline=headline)
 
 
 if __name__ == "__main__":

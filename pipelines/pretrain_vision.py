@@ -245,13 +245,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     with staged_output(_abs(pc.out_dir)) as tmp:
         model.save_pretrained(tmp)
         write_json(tmp / "metrics.json", metrics)
-    if pc.get("metrics"):  # headline figures for DVC (outside the out dir: DVC forbids overlapping outputs)
-        head = {"train_minutes": metrics["train"]["minutes"], "train_steps": metrics["train"]["steps"]}
-        for split in ("val", "test_id", "test_ood"):
-            for k, v in metrics.get(split, {}).items():
-                if k.endswith("object_acc"):
-                    head[f"{split}_{k}"] = v
-        write_json(_abs(pc.metrics), head)
     curve = result.curve
     curve.save(_abs(str(pc.curve) + ".csv"), _abs(str(pc.curve) + ".json"))
     curve.save_split(_abs(str(pc.curve)))
@@ -260,8 +253,21 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     return metrics
 
 
+def headline(cfg: DictConfig, metrics: dict):
+    """``vision.id_shape_acc``, ``vision.id_texture_acc`` (test scenes at L1) and ``vision.ood_shape_acc``
+    (L2 / L3): per-object cell accuracies; every head and split: ``<out_dir>/metrics.json``."""
+    from pipelines.headline import Headline, rnd
+
+    def acc(split: str, head: str):
+        return rnd(metrics.get(split, {}).get(f"{head}_object_acc"))
+
+    return Headline(cfg.pretrain_vision.get("headline"), "vision",
+                    {"id_shape_acc": acc("test_id", "shape"), "id_texture_acc": acc("test_id", "texture"),
+                     "ood_shape_acc": acc("test_ood", "shape")})
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    return stage_main(run, argv)
+    return stage_main(run, argv, headline=headline)
 
 
 if __name__ == "__main__":

@@ -385,8 +385,17 @@ def bench_refexp(n: int = 200, seed_start: int = 90000) -> dict[str, Any]:
             "ambiguous_fraction": rm["ambiguous_fraction"]}
 
 
+def headline(cfg: DictConfig, metrics: dict):
+    """``refexp.triplets`` and ``refexp.ambiguous_fraction`` (the share of candidate expressions
+    rejected as ambiguous) for ``dvc exp show``; per split, kind and template: ``refexp.metrics``."""
+    from pipelines.headline import Headline, rnd
+
+    return Headline(cfg.refexp.get("headline"), "refexp",
+                    {"triplets": metrics.get("triplets"), "ambiguous_fraction": rnd(metrics.get("ambiguous_fraction"))})
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    return stage_main(run, argv)
+    return stage_main(run, argv, headline=headline)
 
 
 if __name__ == "__main__":

@@ -227,6 +227,7 @@ def render_run(df: pd.DataFrame, suite_name: str, agent: str, meta: dict, rc: Di
     entry = {"suite": suite_name, "scoring": suite.scoring, "level_label": label,
              "level_avg": {lv: round(float(v), 2) for lv, v in success["Avg"].items()},
              "episodes": int(len(df)), "llm_errors": n_infra,
+             "success_rate": round(float(df["success"].mean()), 4),
              "description": meta.get("agent_description", {"agent": agent})}
     if partial:
         entry["level_score_avg"] = {lv: round(float(v), 2) for lv, v in headline["Avg"].items()}
@@ -391,8 +392,28 @@ def retrieval_tables(m: dict) -> str:
 
 
 
+def sweep_name(method: str, lam: float) -> str:
+    """A sweep run's headline name: ``tfidf_lam50`` for scorer tfidf, lambda 0.5 (DVC splits names on dots)."""
+    return f"{method}_lam{round(100 * float(lam))}"
+
+
+def headline(cfg: DictConfig, summary: dict):
+    """``sweep.<scorer>_lam<100 lambda>``: the success rate (all episodes) of each retrieval-sweep run that the
+    report found (RoboMP² Tables 4-5 as success; the sweep runs have no headline of their own). Every table
+    and per-agent summary: ``report.summary``."""
+    from pipelines.headline import Headline, rnd
+    from pipelines.paper_tables import SWEEP
+
+    numbers = {}
+    for agent, entry in sorted(summary["suites"].get("vima", {}).items()):
+        m = SWEEP.match(agent)
+        if m:
+            numbers[sweep_name(m["method"], float(m["lam"]))] = rnd(entry["success_rate"])
+    return Headline(cfg.report.get("headline") if numbers else None, "sweep", numbers)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    return stage_main(run, argv)
+    return stage_main(run, argv, headline=headline)
 
 
 if __name__ == "__main__":

@@ -233,8 +233,17 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     return metrics
 
 
+def headline(cfg: DictConfig, metrics: dict):
+    """``scenes.scenes`` and ``scenes.megabytes`` for ``dvc exp show`` (per split and level: ``scenes.metrics``)."""
+    from pipelines.headline import Headline, rnd
+
+    return Headline(cfg.scenes.get("headline"), "scenes",
+                    {"scenes": metrics.get("scenes"),
+                     "megabytes": rnd(metrics["bytes"] / 1e6, 1) if "bytes" in metrics else None})
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    return stage_main(run, argv)
+    return stage_main(run, argv, headline=headline)
 
 
 if __name__ == "__main__":

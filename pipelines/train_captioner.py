@@ -161,7 +161,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         BucketSampler,
         caption_examples,
         code_hash,
-        headline_metrics,
         load_demo_episodes,
         renamable_classes,
         schedule_fields,
@@ -323,7 +322,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         model.save_pretrained(tmp)
         write_json(tmp / "metrics.json", metrics)
         (tmp / "README.md").write_text(readme(cc, metrics))
-    write_json(_abs(cc.metrics), headline_metrics(metrics))
     curve.save(_abs(str(cc.curve) + ".csv"), _abs(str(cc.curve) + ".json"))
     curve.save_split(_abs(str(cc.curve)))  # <curve>_train.csv / <curve>_eval.csv for dvc plots
     curve.plot(_abs(cc.figure), "video captioner (GIT + temporal embedding; base then LoRA): loss and held-out "
@@ -379,8 +377,25 @@ def _phase_summary(res, tc, world: int, model) -> dict[str, Any]:
             "processes": world, "fingerprint_steps": res.step, **trainable_summary(model)}
 
 
+def headline(cfg: DictConfig, metrics: dict):
+    """``captioner.sub_acc`` (per-sub-instruction accuracy) and ``captioner.exact_match`` (whole captions) on
+    held-out demos of the training tasks, ``captioner.ood_sub_acc`` on the L2 / L3 demos (their mean); per
+    task, per level, BLEU and token F1: ``<out_dir>/metrics.json``."""
+    import numpy as np
+
+    from pipelines.headline import Headline, rnd
+
+    test = metrics.get("test_id") or {}
+    ood = [v["sub_instruction_accuracy"] for k, v in metrics.items()
+           if k.startswith("test_L") and isinstance(v, dict) and v.get("episodes")]
+    return Headline(cfg.captioner.get("headline"), "captioner",
+                    {"sub_acc": rnd(test.get("sub_instruction_accuracy")),
+                     "exact_match": rnd(test.get("exact_match")),
+                     "ood_sub_acc": rnd(float(np.mean(ood))) if ood else None})
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    return stage_main(run, argv)
+    return stage_main(run, argv, headline=headline)
 
 
 if __name__ == "__main__":

@@ -490,8 +490,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     with staged_output(_abs(gc.out_dir)) as tmp:
         model.save_pretrained(tmp)
         write_json(tmp / "metrics.json", metrics)
-    if gc.get("metrics"):  # headline figures for DVC (outside the out dir: DVC forbids overlapping outputs)
-        write_json(_abs(gc.metrics), {k: v for k, v in metrics.items() if not isinstance(v, (dict, list))})
     curve.save(_abs(str(gc.curve) + ".csv"), _abs(str(gc.curve) + ".json"))
     curve.save_split(_abs(str(gc.curve)))
     curve.plot(_abs(gc.figure),
@@ -499,8 +497,19 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     return metrics
 
 
+def dvc_headline(cfg: DictConfig, metrics: dict):
+    """``gcmp.<simple|complex>_<id|ood>_map50`` (Table 7's mAP@0.5 of GCMP, in distribution and on held-out
+    objects) and ``gcmp.ms_per_query``; every IoU, kind and perceptor: ``<out_dir>/metrics.json``."""
+    from pipelines.headline import Headline, rnd
+
+    g = metrics.get("table7", {}).get("gcmp", {})
+    numbers = {f"{s.removeprefix('test_')}_map50": rnd(g.get(s, {}).get("mAP@0.5"), 2) for s in TEST_SPLITS}
+    numbers["ms_per_query"] = rnd(metrics.get("latency", {}).get("ms_per_query"), 1)
+    return Headline(cfg.gcmp.get("headline"), "gcmp", numbers)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    return stage_main(run, argv)
+    return stage_main(run, argv, headline=dvc_headline)
 
 
 if __name__ == "__main__":

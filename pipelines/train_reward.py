@@ -114,7 +114,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     from pipelines.models.demo_clips import (
         FrameCache,
         code_hash,
-        headline_metrics,
         load_demo_episodes,
         renamable_classes,
         reward_examples,
@@ -279,7 +278,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         model.save_pretrained(tmp)
         write_json(tmp / "metrics.json", metrics)
         (tmp / "README.md").write_text(readme(rc, metrics))
-    write_json(_abs(rc.metrics), headline_metrics(metrics))
     curve.save(_abs(str(rc.curve) + ".csv"), _abs(str(rc.curve) + ".json"))
     curve.save_split(_abs(str(rc.curve)))  # <curve>_train.csv / <curve>_eval.csv for dvc plots
     curve.plot(_abs(rc.figure), "reward (CLIP-style dual encoder): loss and held-out agreement with ground truth",
@@ -351,8 +349,18 @@ def _phase_summary(res, tc, world: int, model) -> dict[str, Any]:
             "processes": world, **trainable_summary(model)}
 
 
+def headline(cfg: DictConfig, metrics: dict):
+    """``reward.agreement`` (with the simulator's ground truth, held-out frames of the training tasks) and
+    ``reward.ood_agreement`` (L2 / L3, their mean); per kind, task and level: ``<out_dir>/metrics.json``."""
+    from pipelines.headline import Headline, rnd
+
+    return Headline(cfg.reward.get("headline"), "reward",
+                    {"agreement": rnd(metrics.get("test_id_agreement")),
+                     "ood_agreement": rnd(metrics.get("test_ood_agreement"))})
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    return stage_main(run, argv)
+    return stage_main(run, argv, headline=headline)
 
 
 if __name__ == "__main__":

@@ -58,22 +58,99 @@ def _runs() -> set[str]:
 
 
 def test_report_reads_exactly_the_evaluation_outputs():
-    outs = {f"reports/eval/{r}/{f}" for r in _runs() for f in ("episodes.parquet", "keyframes")}
-    deps = {d for d in DVC["stages"]["report"]["deps"] if str(d).startswith("reports/eval/")}
-    assert deps == outs
+    """The report depends on the folder reports/eval as a whole; every evaluation writes under it, each
+    run's three outputs are declared, and nothing else in the DAG writes there."""
+    report = DVC["stages"]["report"]
+    assert "reports/eval" in report["deps"]
+    outs = {f"reports/eval/{r}/{f}" for r in _runs() for f in ("episodes.parquet", "keyframes", "metrics.json")}
+    declared = set()
+    for st in _resolved_stages():
+        declared |= {str(o.def_path) for o in st.outs if str(o.def_path).startswith("reports/eval/")}
+    assert declared == outs
     for name in ("evaluate", "evaluate_learned"):
         stage = DVC["stages"][name]["do"]
-        assert stage["outs"] == ["reports/eval/${item.suite}/${item.agent}/episodes.parquet",
-                                 "reports/eval/${item.suite}/${item.agent}/keyframes"]
+        assert _out_paths(stage)[:3] == ["reports/eval/${item.suite}/${item.agent}/episodes.parquet",
+                                         "reports/eval/${item.suite}/${item.agent}/keyframes",
+                                         "reports/eval/${item.suite}/${item.agent}/metrics.json"]
         assert "suite=${item.suite}" in stage["cmd"] and "agent=${item.agent}" in stage["cmd"]
     sweep = DVC["stages"]["evaluate_sweep"]["do"]
     assert "agent.name=ramp_sweep_${item.method}_lam${item.lam}" in sweep["cmd"]
-    assert sweep["outs"][0] == "reports/eval/vima/ramp_sweep_${item.method}_lam${item.lam}/episodes.parquet"
+    assert _out_paths(sweep)[0] == "reports/eval/vima/ramp_sweep_${item.method}_lam${item.lam}/episodes.parquet"
     enriched = DVC["stages"]["evaluate_enriched"]
     assert "agent.name=ramp_enriched" in enriched["cmd"] and "data/enriched" in enriched["deps"]
     assert "data/enriched" in DVC["stages"]["enrich"]["outs"]
-    assert "reports/data/enriched.json" in DVC["stages"]["report"]["deps"]
-    assert "reports/index.html" in DVC["stages"]["report"]["outs"]
+    assert {"reports/data/enriched.json", "reports/data/index.json"} <= set(report["deps"])
+    assert "reports/index.html" in report["outs"]
+
+
+def _out_paths(stage: dict) -> list[str]:
+    return [next(iter(o)) if isinstance(o, dict) else o for o in stage.get("outs", [])]
+
+
+def _resolved_stages():
+    """dvc.yaml's stages as DVC resolves them (foreach expanded, ${...} filled in from params.yaml)."""
+    from dvc.repo import Repo
+
+    with Repo(str(ROOT)) as repo:
+        return list(repo.index.stages)
+
+
+def _skeleton(module: str, summary_runs: list[str]) -> dict:
+    """The least detailed-metrics dict a stage's headline function accepts: every figure missing."""
+    return {"suites": {"vima": {r: {"success_rate": None} for r in summary_runs}}} if module == "report" else {}
+
+
+def _declared_headlines() -> list[tuple[str, list[str], object]]:
+    """(stage, its declared metrics files, the Headline its command would write), for every stage run."""
+    import importlib
+    import shlex
+
+    from pipelines.config import load_params
+
+    stages = _resolved_stages()
+    sweep_runs = [a.removeprefix("agent.name=") for s in stages if s.addressing.startswith("evaluate_sweep@")
+                  for a in shlex.split(s.cmd) if a.startswith("agent.name=")]
+    out = []
+    for st in stages:
+        if not st.metrics:
+            continue
+        argv = shlex.split(st.cmd)
+        assert argv[:2] == ["python", "-m"] and argv[3:5] == ["--params", "params.yaml"], st.cmd
+        module = importlib.import_module(argv[2])
+        cfg = load_params(ROOT / "params.yaml", argv[5:])
+        name = argv[2].rsplit(".", 1)[1]
+        if name == "evaluate":
+            detail = {"suite": cfg.suite.name, "agent": cfg.agent.name, "tasks": {}}
+        else:
+            detail = _skeleton(name, sweep_runs)
+        fn = getattr(module, "dvc_headline", None) or module.headline
+        out.append((st.addressing, [str(m.def_path) for m in st.metrics], fn(cfg, detail)))
+    return out
+
+
+def test_every_stage_declares_one_small_headline_and_the_dag_stays_within_budget():
+    """What dvc.yaml declares under metrics: is exactly the file each command writes (its config and the
+    command's overrides decide the path), at most 8 numbers each, at most 80 for the whole DAG (issue 13)."""
+    from pipelines.headline import DAG_BUDGET, MAX_NUMBERS, check, flatten
+
+    declared = _declared_headlines()
+    assert len(declared) >= 20  # every stage and evaluation run but the six sweep runs
+    names = []
+    for stage, files, h in declared:
+        assert files == [str(h.path)], f"{stage}: dvc.yaml declares {files}, the command writes {h.path}"
+        assert files[0].startswith("reports/metrics/"), stage
+        check(h)
+        assert len(h.numbers) <= MAX_NUMBERS
+        names += [f"{h.key}.{k}" for k in h.numbers]
+    assert len(names) == len(set(names)), "two stages write the same metric name"
+    assert len(names) <= DAG_BUDGET, f"{len(names)} headline numbers, budget {DAG_BUDGET}"
+    # the names DVC shows: no file path needed to tell them apart, and short enough for a terminal
+    assert all(len(n) <= 28 for n in names), [n for n in names if len(n) > 28]
+    assert flatten({"vima": {"ramp": {"L1": 1}}}) == {"vima.ramp.L1": 1}
+    sweeps = [s for s in _resolved_stages() if s.addressing.startswith("evaluate_sweep@")]
+    assert sweeps and not any(s.metrics for s in sweeps)  # the report's headline carries them
+    report = next(h for s, _, h in declared if s == "report")
+    assert len(report.numbers) == len(sweeps)
 
 
 def test_the_sweep_names_parse_back_into_scorer_and_lambda():

@@ -13,7 +13,7 @@ heldout_dir: data/demos_heldout/lerobot # input: demos at other levels (stage de
 repo_id: ${demos.repo_id}               # LeRobot repo id stored in both datasets
 camera: top                             # which camera's video the captioner reads (top | front)
 out_dir: models/captioner               # config.json, tokenizer/, model.safetensors, adapter/, metrics.json (rewritten)
-metrics: reports/metrics/captioner.json       # headline figures for DVC (a copy of the overall numbers in out_dir/metrics.json)
+headline: reports/metrics/captioner.json     # three numbers dvc.yaml declares as metrics (detail: out_dir/metrics.json)
 checkpoint_dir: .checkpoints/captioner  # base/ and lora/ periodic checkpoints; a killed run resumes from the newest
 curve: reports/curves/captioner_learning_curve   # learning curve as <curve>.csv and <curve>.json
 figure: reports/figures/captioner_learning_curve.png

@@ -5,7 +5,8 @@
 # Paper profile: episodes: 100 and levels: all (42 task-level pairs = 4200 episodes: ~1 hour on 2
 # cores, ~260 MB).
 out_dir: data/demos       # the stage's out: lerobot/ (the dataset), mcap/, README.md (written aside, moved)
-metrics: reports/data/demos.json  # episodes, frames, bytes, oracle success rate, per task
+metrics: reports/data/demos.json  # episodes, frames, bytes, oracle success rate, per task (an ordinary output)
+headline: reports/metrics/demos.json  # episodes, oracle success rate: dvc.yaml's metrics (key = the file's stem)
 repo_id: local/vima_demos # LeRobot repo id stored in the dataset (publish pushes under --repo-id)
 episodes: 32              # successful (kept) episodes per (task, level)
 tasks: all                # "all" or a list of task names

@@ -10,4 +10,5 @@ seed_start: ${eval.seed_start}    # the evaluation's seeds, so evaluate can run 
 episodes: ${eval.episodes}
 method: rules                     # rules | llm
 out: data/enriched/instructions.jsonl
-metrics: reports/data/enriched.json
+metrics: reports/data/enriched.json   # counts, methods, retrieval (the report reads it; an ordinary output)
+headline: reports/metrics/enrich.json  # retrieval top-1 original vs reworded: dvc.yaml's metrics

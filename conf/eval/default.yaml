@@ -1,13 +1,13 @@
 # Evaluation grid and sharding. A shard is any (tasks, levels, seed range) selection; shards
 # write reports/eval/<suite>/<agent>/shards/<shard>.parquet and `eval.merge=true` combines them.
 episodes: 10          # seeds per task and level (paper: 100)
-sweep_episodes: 3     # seeds per task and level of each retrieval-sweep run (dvc.yaml's evaluate_sweep)
 seed_start: 100000    # evaluation seeds start here; dataset stages use seeds below it
 tasks: all            # "all" or a list of task names
 levels: all           # "all" or a list of level names
 shard: null           # name of this shard, or null to write the merged outputs directly
 merge: false          # true: only merge existing shards into episodes.parquet + metrics.json
 out_root: reports/eval
+headline: reports/metrics/eval  # <suite>-<agent>.json: success (ravens: score) per level, dvc.yaml's metrics; null: none
 log_mcap: false       # write one MCAP rollout log per episode (datasets issue)
 segmentation: false   # render segmentation observations (agents that need them turn it on)
 render_assets: true   # render prompt images at reset

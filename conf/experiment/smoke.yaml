@@ -3,7 +3,8 @@
 # meaningless): python -m pipelines.config experiment=smoke > params.yaml && dvc repro
 eval:
   episodes: 1
-  sweep_episodes: 1
+sweep:
+  episodes: 1
 scenes:
   parts:
     train: {scenes: 40}

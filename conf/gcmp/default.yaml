@@ -6,7 +6,7 @@
 refexp_dir: ${refexp.out_dir}        # input: the refexp stage's out
 scenes_dir: ${scenes.out_dir}        # input: scene ground truth (for the ground-truth perceptor row only)
 out_dir: models/gcmp                 # config.json, tokenizer/, model.safetensors, adapter/, metrics.json
-metrics: reports/metrics/gcmp.json   # headline figures for DVC (a copy of the scalar numbers in out_dir/metrics.json)
+headline: reports/metrics/gcmp.json  # mAP@0.5 simple/complex x id/ood + ms/query: dvc.yaml's metrics (detail: out_dir/metrics.json)
 checkpoint_dir: .checkpoints/gcmp    # per-phase checkpoints; a killed run resumes, finished phases are kept
 curve: reports/curves/gcmp_learning_curve      # <curve>.csv/.json (all rows), <curve>_train.csv (loss) + <curve>_eval.csv (val mAP@0.5)
 figure: reports/figures/gcmp_learning_curve.png

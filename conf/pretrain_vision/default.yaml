@@ -4,7 +4,7 @@
 # Paper profile: not run (GCMP, captioner and reward use the published towers), see conf/experiment/paper.yaml.
 scenes_dir: ${scenes.out_dir}        # input: the scenes stage's out
 out_dir: models/vision               # config.json + model.safetensors + metrics.json (rewritten completely)
-metrics: reports/metrics/vision.json # headline figures for DVC (object-cell accuracies, minutes)
+headline: reports/metrics/vision.json # the three object-cell accuracies dvc.yaml declares as metrics
 checkpoint_dir: .checkpoints/pretrain_vision   # periodic checkpoints; a killed run resumes from the newest
 curve: reports/curves/vision_learning_curve    # <curve>.csv/.json (all rows), <curve>_train.csv + <curve>_eval.csv (dvc plots)
 figure: reports/figures/vision_learning_curve.png

@@ -5,7 +5,8 @@
 # ~100 MB (+ arrow/ ~0.8 GB; refexp.save_to_disk=false skips it).
 out_dir: data/refexp                 # the stage's out (rewritten completely, written aside then moved)
 scenes_dir: ${scenes.out_dir}       # input: the scenes stage's out (one source of truth for the path)
-metrics: reports/data/refexp.json    # counts per split and kind, rejection fractions, triplets/s
+metrics: reports/data/refexp.json    # counts per split and kind, rejection fractions, triplets/s (an ordinary output)
+headline: reports/metrics/refexp.json  # triplets, ambiguous fraction: what dvc.yaml declares as metrics
 seed: 0                              # which verified expressions are kept (seeds each scene's draw)
 per_scene:                           # at most this many verified expressions per scene and kind
   name: 2                            # "the red swirl block"

@@ -2,8 +2,9 @@
 eval_root: reports/eval
 tables_dir: reports/tables
 figures_dir: reports/figures/eval
-summary: reports/metrics/report.json   # per-agent level averages (dvc metrics)
-index_metrics: reports/metrics/index.json   # retrieval accuracy -> reports/tables/retrieval.md
+summary: reports/tables/summary.json   # per-agent level averages, the tables written (an ordinary output)
+headline: reports/metrics/report.json  # the retrieval sweep's success per run: dvc.yaml's metrics
+index_metrics: reports/data/index.json      # retrieval accuracy -> reports/tables/retrieval.md
 enriched_metrics: reports/data/enriched.json  # the enrich stage's retrieval on reworded instructions (Table 3)
 gcmp_metrics: reports/metrics/gcmp.json       # GCMP's detection figures (Table 7's other side), where trained
 agents: all           # "all" or a list of agent names found under eval_root/<suite>/

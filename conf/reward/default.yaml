@@ -13,7 +13,7 @@ heldout_dir: data/demos_heldout/lerobot # input: demos at other levels (stage de
 repo_id: ${demos.repo_id}               # LeRobot repo id stored in both datasets
 camera: top                             # which camera's frames the reward reads (top | front)
 out_dir: models/reward                  # config.json, tokenizer/, model.safetensors, (adapter/), metrics.json (rewritten)
-metrics: reports/metrics/reward.json       # headline figures for DVC (a copy of the overall numbers in out_dir/metrics.json)
+headline: reports/metrics/reward.json        # two numbers dvc.yaml declares as metrics (detail: out_dir/metrics.json)
 checkpoint_dir: .checkpoints/reward     # base/ (and lora/) periodic checkpoints; a killed run resumes from the newest
 curve: reports/curves/reward_learning_curve     # learning curve as <curve>.csv and <curve>.json
 figure: reports/figures/reward_learning_curve.png

@@ -3,7 +3,8 @@
 # core, ~34 MB. Paper profile (conf/experiment/paper.yaml):
 # train 20000, val 1000, test 2000 L1 + 1000 L2 + 1000 L3 = 25000 scenes (~12 min on one core, ~200 MB).
 out_dir: data/scenes                 # the stage's out (rewritten completely, written aside then moved)
-metrics: reports/data/scenes.json    # headline counts for `dvc metrics show`
+metrics: reports/data/scenes.json    # per split and level: counts, objects, shapes, textures (an ordinary output)
+headline: reports/metrics/scenes.json   # the two numbers dvc.yaml declares as metrics (pipelines/headline.py)
 shard_size: 500                      # scenes per parquet shard
 settle: true                         # let physics settle the objects before rendering
 in_distribution: [L1]                # levels that count as "id" (train/val must use only these)

@@ -375,18 +375,6 @@ def sidecar_hash(root: str | Path) -> str:
     return hashlib.sha256(p.read_bytes()).hexdigest()[:16] if p.exists() else ""
 
 
-def headline_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
-    """The small JSON DVC compares: the top-level numbers, the training minutes and, per evaluation
-    set (``test_*``), its overall figures (no per-task rows, no samples)."""
-    out: dict[str, Any] = {k: v for k, v in metrics.items() if not isinstance(v, dict | list)}
-    if isinstance(metrics.get("train"), dict) and "minutes" in metrics["train"]:
-        out["train_minutes"] = metrics["train"]["minutes"]
-    for name, v in metrics.items():
-        if name.startswith("test_") and isinstance(v, dict):
-            out[name] = {k: x for k, x in v.items() if not isinstance(x, dict | list)}
-    return out
-
-
 def code_hash(*modules: Any) -> str:
     """Identifies the source of ``modules`` in checkpoint fingerprints: after a code change a stage
     trains afresh instead of resuming (or declaring finished) a run of the old code."""
