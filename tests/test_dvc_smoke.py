@@ -1,0 +1,179 @@
+"""DVC as its users use it, over the smoke experiment in a fresh clone (slow: ~6-10 min on 2 cores).
+
+After ``dvc repro`` the workspace is clean; one parameter dirties only its stage and what depends on
+it; ``dvc exp show --only-changed`` fits a 160-column terminal for a one-key experiment; the headline
+metrics are the declared ones; ``dvc plots show`` renders with no network (headless Chromium); a sweep
+goes through DVC's own queue (``dvc exp run --queue`` + ``dvc queue start -j 2``).
+
+The clone is of the committed HEAD (uncommitted edits are not in it).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from pipelines.config import ROOT
+
+pytestmark = pytest.mark.slow
+
+BIN = Path(sys.executable).parent
+DVC = shutil.which("dvc", path=str(BIN)) or shutil.which("dvc")
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+SMOKE = ["-S", "experiment=smoke"]  # DVC recomposes params.yaml from conf/: the smoke budgets ride along
+
+
+def _env(**extra: str) -> dict:
+    env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", MUJOCO_GL=os.environ.get(
+        "MUJOCO_GL", "egl"), PIPELINES_NO_PROGRESS="1", DVC_NO_ANALYTICS="1")
+    env.update(extra)
+    return env
+
+
+def sh(repo: Path, *args: str, check: bool = True, timeout: int = 1800, **env: str) -> subprocess.CompletedProcess:
+    p = subprocess.run(list(args), cwd=repo, env=_env(**env), capture_output=True, text=True, timeout=timeout)
+    if check and p.returncode:
+        raise AssertionError(f"{' '.join(args)} exited {p.returncode}:\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}")
+    return p
+
+
+def status(repo: Path) -> dict:
+    return json.loads(sh(repo, DVC, "status", "--json").stdout or "{}")
+
+
+@pytest.fixture(scope="module")
+def repo(tmp_path_factory) -> Path:
+    """A clone of HEAD with the smoke DAG reproduced and committed as the baseline."""
+    if DVC is None:
+        pytest.skip("dvc is not installed")
+    r = tmp_path_factory.mktemp("dvc") / "repo"
+    sh(ROOT, "git", "clone", "-q", str(ROOT), str(r))
+    sh(r, "git", "config", "user.email", "test@example.com")
+    sh(r, "git", "config", "user.name", "test")
+    (r / "params.yaml").write_text(sh(r, sys.executable, "-m", "pipelines.config", "experiment=smoke").stdout)
+    sh(r, DVC, "repro")
+    sh(r, "git", "add", "params.yaml", "dvc.lock", "reports/metrics")
+    sh(r, "git", "commit", "-qm", "smoke baseline")
+    return r
+
+
+def test_repro_leaves_a_clean_workspace(repo):
+    assert status(repo) == {}
+    assert sh(repo, "git", "status", "--porcelain").stdout == ""  # headline files committed, nothing else left
+
+
+def test_one_parameter_dirties_only_its_stage_and_its_dependants(repo):
+    params = repo / "params.yaml"
+    base = params.read_text()
+    try:
+        for key, old, new, expect in (
+                ("reward.train.max_steps", "    max_steps: 10\n", None, {"train_reward"}),
+                ("sweep.episodes", "sweep:\n  episodes: 1\n", "sweep:\n  episodes: 2\n",
+                 {s for s in _stage_names(repo) if s.startswith("evaluate_sweep@")} | {"report"})):
+            if new is None:  # reward's own max_steps (the first in the reward block)
+                head, tail = base.split("\nreward:\n", 1)
+                text = head + "\nreward:\n" + tail.replace(old, "    max_steps: 20\n", 1)
+            else:
+                assert old in base
+                text = base.replace(old, new)
+            params.write_text(text)
+            assert set(status(repo)) == expect, key
+        params.write_text(base)
+        assert status(repo) == {}
+    finally:
+        params.write_text(base)
+
+
+def _stage_names(repo: Path) -> list[str]:
+    return [line.split()[0] for line in sh(repo, DVC, "stage", "list").stdout.splitlines() if line.strip()]
+
+
+def test_headline_metrics_are_the_declared_few(repo):
+    from pipelines.headline import DAG_BUDGET, flatten
+
+    shown = json.loads(sh(repo, DVC, "metrics", "show", "--json").stdout)
+    files = shown["workspace"]["data"]
+    assert files and all(p.startswith("reports/metrics/") for p in files)
+    numbers = {k: v for d in files.values() for k, v in flatten(d["data"]).items()}
+    assert len(numbers) == 79 <= DAG_BUDGET
+    assert sum(v is not None for v in numbers.values()) >= 70  # a handful may be missing at smoke size, not all
+    assert all(isinstance(v, int | float) or v is None for v in numbers.values())
+
+
+def _exp_show_lines(repo: Path) -> list[str]:
+    out = sh(repo, DVC, "exp", "show", "--only-changed", "--no-pager", COLUMNS="160", LINES="60").stdout
+    return out.splitlines()
+
+
+def test_one_key_experiment_fits_a_160_column_terminal(repo):
+    sh(repo, DVC, "exp", "run", *SMOKE, "-S", "reward.train.max_steps=20", "--name", "reward20")
+    lines = _exp_show_lines(repo)
+    text = "\n".join(lines)
+    assert "reward20" in text and "reward.train.max_steps" in text
+    assert max(len(line) for line in lines) <= 160, text
+    assert "…" not in text, text  # no column squeezed to an ellipsis
+    assert re.search(r"reward\.agreement", text), text
+    diff = sh(repo, DVC, "metrics", "diff", "HEAD", "reward20").stdout
+    assert "reward.agreement" in diff or "reward.ood_agreement" in diff or diff.strip() == "", diff
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (.ci/setup.sh installs it as root)")
+def test_plots_show_renders_offline_in_headless_chromium(repo):
+    out = repo / "dvc_plots_test"
+    sh(repo, DVC, "plots", "show", "-o", str(out))
+    page = out / "index.html"
+    html = page.read_text()
+    assert "cdn.jsdelivr" not in html and "<script src=" not in html
+    images = re.findall(r'<img src="([^"]+)"', html)
+    assert len(images) >= 4 + 1  # four learning-curve PNGs + the heat maps
+    for src in images:
+        assert (out / src).is_file() or src.startswith("data:"), src
+    n_vega = html.count("vegaEmbed(")
+    assert n_vega >= 5  # training loss + four held-out curves
+    dom = _rendered_dom(page)
+    # vega-embed draws each spec into a canvas (or svg); with the CDN page nothing would be drawn offline
+    assert dom.count('class="marks"') >= n_vega, dom[:2000]
+
+
+def _rendered_dom(page: Path) -> str:
+    p = subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=15000",
+                        "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE localhost",  # no network at all
+                        "--dump-dom", page.as_uri()], capture_output=True, text=True, timeout=180)
+    assert p.returncode == 0, p.stderr[-2000:]
+    return p.stdout
+
+
+def test_a_sweep_runs_on_dvcs_queue_and_reads_back_with_exp_show(repo):
+    """Two queued experiments (RAMP's lambda) run by DVC's own queue, two workers; only the ramp
+    evaluation is the target, so each costs seconds at smoke size."""
+    for lam in ("0.5", "1"):
+        sh(repo, DVC, "exp", "run", "--queue", *SMOKE, "-S", f"retrieval.lam={lam}", "--name", f"lam{lam}",
+           "evaluate@vima-ramp")
+    sh(repo, DVC, "queue", "start", "-j", "2")
+    deadline = time.time() + 1200
+    while time.time() < deadline:
+        q = sh(repo, DVC, "queue", "status").stdout
+        if not re.search(r"\b(Queued|Running)\b", q):
+            break
+        time.sleep(10)
+    assert "Failed" not in q, q + sh(repo, DVC, "queue", "logs", "lam1", check=False).stdout[-3000:]
+    rows = json.loads(sh(repo, DVC, "exp", "show", "--json").stdout)
+    found = {}
+    for commit in rows:
+        for exp in commit.get("experiments") or []:
+            for rev in exp.get("revs", []):
+                data = rev.get("data") or {}
+                if data.get("name") in ("lam0.5", "lam1"):
+                    m = data["metrics"]["reports/metrics/eval/vima-ramp.json"]["data"]["vima"]["ramp"]
+                    found[data["name"]] = (data["params"]["params.yaml"]["data"]["retrieval"]["lam"], m)
+    assert set(found) == {"lam0.5", "lam1"}, rows
+    assert found["lam0.5"][0] == 0.5 and found["lam1"][0] == 1
+    assert set(found["lam1"][1]) == {"L1", "L2", "L3", "L4"}
