@@ -2,7 +2,7 @@
 
 Writes to ``data/index/``: ``manifest.json`` (program ids, tasks and content hashes) and
 ``sbert_vectors.npy`` (+ ``.json``: the corpus the vectors belong to) for the sentence-embedding
-scorer; and to ``reports/metrics/index.json`` (``index.metrics``): retrieval accuracy on
+scorer; and to ``reports/data/index.json`` (``index.metrics``; headline: ``index.headline``): retrieval accuracy on
 instructions sampled from the suite (the single-modal text prompt of ``index.episodes`` seeds per
 task, at each task's first level): is a program of the episode's task ranked first (top-1) /
 among the returned ones (top-k)?
