@@ -192,7 +192,7 @@ def test_a_killed_process_leaves_no_output(tmp_path):
     """SIGKILL mid-run (no cleanup at all): no data/demos appears; the next run removes the leftovers."""
     out = tmp_path / "demos"
     cmd = [sys.executable, "-m", "pipelines.demos", f"demos.out_dir={out}", f"demos.metrics={tmp_path / 'm.json'}",
-           "demos.episodes=50", "demos.tasks=[visual_manipulation]"]
+           f"demos.headline={tmp_path / 'h.json'}", "demos.episodes=50", "demos.tasks=[visual_manipulation]"]
     p = subprocess.Popen(cmd, cwd=ROOT, env={**os.environ, "PIPELINES_NO_PROGRESS": "1"},
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120

@@ -175,6 +175,7 @@ def test_killed_mid_way_leaves_the_previous_output(built, tmp_path):
     before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
     off = [f"scenes.parts.{k}.scenes=0" for k in PARTS if k != "train"]
     cmd = [sys.executable, "-m", "pipelines.scenes", f"scenes.out_dir={out}", f"scenes.metrics={tmp_path}/m.json",
+           f"scenes.headline={tmp_path}/h.json",
            "scenes.shard_size=2", "scenes.parts.train.scenes=2000", *off]
     proc = subprocess.Popen(cmd, cwd=ROOT, env={**os.environ, "PIPELINES_NO_PROGRESS": "1"},
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
