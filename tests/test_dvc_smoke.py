@@ -71,19 +71,21 @@ def test_repro_leaves_a_clean_workspace(repo):
 
 
 def test_one_parameter_dirties_only_its_stage_and_its_dependants(repo):
+    """`dvc status` names the stages whose own dependencies changed (their dependants follow when
+    `dvc repro` changes their inputs: the one-key experiment below reruns exactly one stage)."""
     params = repo / "params.yaml"
     base = params.read_text()
+    stages = _stage_names(repo)
+    sweeps = {s for s in stages if s.startswith("evaluate_sweep@")}
+    grid = {s for s in stages if s.startswith(("evaluate@", "evaluate_learned@"))} | {"evaluate_enriched", "enrich"}
+    head, tail = base.split("\nreward:\n", 1)
+    reward = head + "\nreward:\n" + tail.replace("    max_steps: 10\n", "    max_steps: 20\n", 1)
+    cases = (("reward.train.max_steps", reward, {"train_reward"}),
+             ("sweep.episodes", base.replace("sweep:\n  episodes: 1\n", "sweep:\n  episodes: 2\n"), sweeps),
+             ("eval.episodes", base.replace("eval:\n  episodes: 1\n", "eval:\n  episodes: 2\n"), grid))
     try:
-        for key, old, new, expect in (
-                ("reward.train.max_steps", "    max_steps: 10\n", None, {"train_reward"}),
-                ("sweep.episodes", "sweep:\n  episodes: 1\n", "sweep:\n  episodes: 2\n",
-                 {s for s in _stage_names(repo) if s.startswith("evaluate_sweep@")} | {"report"})):
-            if new is None:  # reward's own max_steps (the first in the reward block)
-                head, tail = base.split("\nreward:\n", 1)
-                text = head + "\nreward:\n" + tail.replace(old, "    max_steps: 20\n", 1)
-            else:
-                assert old in base
-                text = base.replace(old, new)
+        for key, text, expect in cases:
+            assert text != base, key
             params.write_text(text)
             assert set(status(repo)) == expect, key
         params.write_text(base)
@@ -100,12 +102,13 @@ def test_headline_metrics_are_the_declared_few(repo):
     from pipelines.headline import DAG_BUDGET, flatten
 
     shown = json.loads(sh(repo, DVC, "metrics", "show", "--json").stdout)
-    files = shown["workspace"]["data"]
-    assert files and all(p.startswith("reports/metrics/") for p in files)
-    numbers = {k: v for d in files.values() for k, v in flatten(d["data"]).items()}
-    assert len(numbers) == 79 <= DAG_BUDGET
-    assert sum(v is not None for v in numbers.values()) >= 70  # a handful may be missing at smoke size, not all
-    assert all(isinstance(v, int | float) or v is None for v in numbers.values())
+    files = next(iter(shown.values()))["data"]  # the workspace
+    assert len(files) == 24 and all(p.startswith("reports/metrics/") for p in files)
+    written = {k: v for p in files for k, v in flatten(json.loads((repo / p).read_text())).items()}
+    assert len(written) == 79 <= DAG_BUDGET
+    numbers = {k: v for d in files.values() for k, v in flatten(d["data"]).items()}  # DVC leaves out nulls
+    assert set(numbers) <= set(written) and len(numbers) >= 75  # e.g. vima.ramp_enriched.L4: no L4 task
+    assert all(isinstance(v, int | float) for v in numbers.values())
 
 
 def _exp_show_lines(repo: Path) -> list[str]:
@@ -114,7 +117,8 @@ def _exp_show_lines(repo: Path) -> list[str]:
 
 
 def test_one_key_experiment_fits_a_160_column_terminal(repo):
-    sh(repo, DVC, "exp", "run", *SMOKE, "-S", "reward.train.max_steps=20", "--name", "reward20")
+    ran = sh(repo, DVC, "exp", "run", *SMOKE, "-S", "reward.train.max_steps=20", "--name", "reward20").stdout
+    assert re.findall(r"Running stage '([^']+)'", ran) == ["train_reward"], ran  # it and nothing else
     lines = _exp_show_lines(repo)
     text = "\n".join(lines)
     assert "reward20" in text and "reward.train.max_steps" in text
