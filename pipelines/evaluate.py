@@ -329,7 +329,7 @@ def fingerprint(cfg: DictConfig) -> dict[str, str]:
     from pipelines.evaluation.rowlog import code_fingerprint
 
     ev = {k: v for k, v in OmegaConf.to_container(cfg.eval).items()
-          if k not in ("workers", "resume", "out_root", "merge")}
+          if k not in ("workers", "resume", "out_root", "merge", "headline")}
     conf = {"eval": ev, "agent": OmegaConf.to_container(cfg.agent), "suite": OmegaConf.to_container(cfg.suite),
             "sim": OmegaConf.to_container(cfg.sim)}
     if cfg.eval.get("instructions"):  # the wording itself, not only the file's name

@@ -108,7 +108,7 @@ def test_a_killed_run_resumes_without_losing_or_repeating_an_episode(tmp_path):
     calls = tmp_path / "calls.txt"
     args = [f"eval.out_root={tmp_path / 'eval'}", "eval.episodes=4", "eval.tasks=[rotate,visual_manipulation]",
             "eval.levels=[L1,L2]", f"agent._target_={AGENT}", "agent.name=hostile", "+agent.sleep_s=0.4",
-            f"+agent.calls={calls}", "eval.workers=1", "eval.headline=null"]
+            f"+agent.calls={calls}", "eval.headline=null", "eval.workers=1"]
     env = {**os.environ, "PIPELINES_NO_PROGRESS": "1"}
     proc = subprocess.Popen([sys.executable, "-m", "pipelines.evaluate", *args], cwd=ROOT, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
