@@ -2,7 +2,7 @@
 
 Writes to ``data/index/``: ``manifest.json`` (program ids, tasks and content hashes) and
 ``sbert_vectors.npy`` (+ ``.json``: the corpus the vectors belong to) for the sentence-embedding
-scorer; and to ``reports/metrics/index.json`` (``index.metrics``): retrieval accuracy on
+scorer; and to ``reports/data/index.json`` (``index.metrics``; headline: ``index.headline``): retrieval accuracy on
 instructions sampled from the suite (the single-modal text prompt of ``index.episodes`` seeds per
 task, at each task's first level): is a program of the episode's task ranked first (top-1) /
 among the returned ones (top-k)?
@@ -142,8 +142,17 @@ def run(cfg: DictConfig) -> dict:
     return metrics
 
 
+def headline(cfg: DictConfig, metrics: dict):
+    """``index.top1`` and ``index.topk``: full RAMP (the configured retriever) on the suite's
+    instructions; per scorer, lambda and ablation: ``index.metrics`` (the report's Tables 4-5)."""
+    from pipelines.headline import Headline, rnd
+
+    full = metrics.get("ablations", {}).get("full", {})
+    return Headline(cfg.index.get("headline"), "index", {"top1": rnd(full.get("top1")), "topk": rnd(full.get("topk"))})
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    return stage_main(run, argv)
+    return stage_main(run, argv, headline=headline)
 
 
 if __name__ == "__main__":

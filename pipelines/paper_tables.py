@@ -320,7 +320,7 @@ def table5(runs: dict[str, Run], index: dict | None, pub: dict, profile: str, ci
     if not found:
         t.rows.append([NOT_RUN, "-", *["-"] * (len(LEVELS) + 1), "-"])
     t.notes += [f"Runs: `ramp_sweep_<scorer>_lam<lambda>` (dvc.yaml's evaluate_sweep) and `ramp` "
-                f"({default[0]}, lambda {default[1]:g}), every row on the sweep's episodes (eval.sweep_episodes seeds "
+                f"({default[0]}, lambda {default[1]:g}), every row on the sweep's episodes (sweep.episodes seeds "
                 "per task and level).",
                 "Retrieval top-1 of the full pipeline per lambda (index stage, TF-IDF coarse scorer); '-' where not "
                 "measured.", _published_note(pub, "table5")]

@@ -22,7 +22,8 @@ evaluation episodes (per expert sub-goal, ``act`` as many times as the oracle ne
 the suite's mean score per task.
 
 Outputs: ``actor.out_dir`` (models/actor: config.json, model.safetensors, metrics.json, README.md),
-the headline figures (``actor.metrics``), the learning curve (``actor.curve`` .csv/.json, ``actor.figure``).
+the headline figures for DVC (``actor.headline``, written by the command line), the learning curve
+(``actor.curve`` .csv/.json, ``actor.figure``).
 
 Commands:
     python -m pipelines.train_actor
@@ -262,7 +263,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     from pipelines.datasets.actor_steps import load_steps, split_episodes
     from pipelines.datasets.scenes import staged_output, write_json
     from pipelines.models.actor import ActorNet, ILActor
-    from pipelines.models.demo_clips import code_hash, headline_metrics, schedule_fields, sidecar_hash
+    from pipelines.models.demo_clips import code_hash, schedule_fields, sidecar_hash
     from pipelines.models.training import (
         EpochSampler,
         LearningCurve,
@@ -376,7 +377,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                                         "trained_on": str(ac.demos_dir), "frames": ac.frames})
         write_json(tmp / "metrics.json", metrics)
         (tmp / "README.md").write_text(readme(ac, metrics))
-    write_json(_abs(ac.metrics), headline_metrics(metrics))
     curve = LearningCurve(list(res.curve.rows))
     curve.save(_abs(str(ac.curve) + ".csv"), _abs(str(ac.curve) + ".json"))
     curve.save_split(_abs(str(ac.curve)))
@@ -444,8 +444,18 @@ def code_modules() -> list:
     return [model_mod, steps_mod, training_mod]
 
 
+def headline(cfg: DictConfig, metrics: dict):
+    """``actor.pick_acc`` / ``place_acc`` (held-out expert steps, within the tolerance) and ``actor.rollout_score``
+    (mean score driving the ground-truth sub-instructions); per task: ``<out_dir>/metrics.json``."""
+    from pipelines.headline import Headline, rnd
+
+    return Headline(cfg.actor.get("headline"), "actor",
+                    {"pick_acc": rnd(metrics.get("test_pick_acc")), "place_acc": rnd(metrics.get("test_place_acc")),
+                     "rollout_score": rnd(metrics.get("rollout_mean_score"))})
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    return stage_main(run, argv)
+    return stage_main(run, argv, headline=headline)
 
 
 if __name__ == "__main__":

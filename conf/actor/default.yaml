@@ -11,7 +11,7 @@ suite: ravens                            # the suite of the demos (replay and th
 frames: dataset                          # dataset: decode the demos' own top frames (12.6 s for 541 steps) |
                                          # replay: re-run the oracle on the demo seeds, lossless frames (31.9 s)
 out_dir: models/actor                    # config.json, model.safetensors, metrics.json, README.md (rewritten)
-metrics: reports/metrics/actor.json      # headline figures for DVC
+headline: reports/metrics/actor.json     # three numbers dvc.yaml declares as metrics (detail: out_dir/metrics.json)
 checkpoint_dir: .checkpoints/actor       # periodic checkpoints; a killed run resumes from the newest
 curve: reports/curves/actor_learning_curve   # learning curve as <curve>.csv / .json (+ _train / _eval .csv)
 figure: reports/figures/actor_learning_curve.png

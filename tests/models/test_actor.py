@@ -151,7 +151,7 @@ def _stage_cfg(demos: Path, tmp: Path, **actor):
 
     cfg = compose(["sim.image_height=64", "sim.image_width=128"])
     a = cfg.actor
-    a.demos_dir, a.out_dir, a.metrics = str(demos), str(tmp / "actor"), str(tmp / "actor.json")
+    a.demos_dir, a.out_dir, a.headline = str(demos), str(tmp / "actor"), str(tmp / "actor.json")
     a.checkpoint_dir, a.curve, a.figure = str(tmp / "ckpt"), str(tmp / "curves" / "actor"), str(tmp / "fig.png")
     a.test_per_task = 0
     a.model = OmegaConf.create(TINY)
