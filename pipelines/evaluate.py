@@ -262,35 +262,41 @@ def metrics_from_rows(df: pd.DataFrame, suite: str, agent: str, profile: str = "
 
 
 def headline_names(suite_name: str) -> list[str]:
-    """The names of a run's headline numbers: the suite's leading figure per level (vima: success rate
-    ``L1``..``L4``; ravens, scored by partial credit: ``seen_score``, ``unseen_score``)."""
+    """The names of a run's headline numbers. A suite of two levels shows both (ravens, scored by
+    partial credit, its mean score: ``seen``, ``unseen``); one of more shows the mean over its levels and the
+    last, hardest one (vima: ``avg``, ``L4``), so a DAG of a dozen evaluation runs stays a readable
+    ``dvc exp show`` (issue 13). Every level's figure stays in the run's metrics.json."""
     from pipelines.tasks import load_suite
 
     suite = load_suite(suite_name)
-    if suite.scoring == "partial_credit":
-        return [f"{lv}_score" for lv in suite.level_names()]
-    return list(suite.level_names())
+    levels = list(suite.level_names())
+    names = levels if len(levels) <= 2 else ["avg", levels[-1]]
+    return names
 
 
 def headline(cfg: DictConfig, metrics: dict):
     """The run's numbers for ``dvc exp show`` (``reports/metrics/eval/<suite>-<agent>.json``, key
-    ``<suite>.<agent>``): per level, the mean over its tasks of the success rate (vima) or mean score
-    (ravens) — the "Avg" row of the report's tables, as a fraction. Per-task cells stay in metrics.json.
+    ``<suite>.<agent>``), as fractions: a level's figure is the mean over its tasks of the success rate
+    (vima) or mean score (ravens); ``avg`` is the mean of the levels' figures, as the report's "Avg"
+    column computes it (levels the run did not cover are left out). Per-task cells stay in metrics.json.
     ``eval.headline=null`` (the sweep runs, which the report tabulates) writes none."""
     from pipelines.headline import Headline, rnd
     from pipelines.tasks import load_suite
 
-    suite, agent = metrics["suite"], metrics["agent"]
+    suite_name, agent = metrics["suite"], metrics["agent"]
+    suite = load_suite(suite_name)
     root = cfg.eval.get("headline")
-    path = None if root in (None, "null") else Path(root) / f"{suite}-{agent}.json"
-    field = "mean_score" if load_suite(suite).scoring == "partial_credit" else "success_rate"
-    numbers = {}
-    for name in headline_names(suite):
-        level = name.removesuffix("_score")
+    path = None if root in (None, "null") else Path(root) / f"{suite_name}-{agent}.json"
+    field = "mean_score" if suite.scoring == "partial_credit" else "success_rate"
+    per_level = {}
+    for level in suite.level_names():
         cells = [lv[level][field] for lv in metrics["tasks"].values()
                  if level in lv and lv[level][field] is not None]
-        numbers[name] = rnd(sum(cells) / len(cells)) if cells else None
-    return Headline(path, f"{suite}.{agent}", numbers)
+        per_level[level] = sum(cells) / len(cells) if cells else None
+    covered = [v for v in per_level.values() if v is not None]
+    per_level["avg"] = sum(covered) / len(covered) if covered else None
+    numbers = {name: rnd(per_level[name]) for name in headline_names(suite_name)}
+    return Headline(path, f"{suite_name}.{agent}", numbers)
 
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:

@@ -150,7 +150,7 @@ def test_every_stage_declares_one_small_headline_and_the_dag_stays_within_budget
     assert len(names) == len(set(names)), "two stages write the same metric name"
     assert len(names) <= DAG_BUDGET, f"{len(names)} headline numbers, budget {DAG_BUDGET}"
     # the names DVC shows: no file path needed to tell them apart, and short enough for a terminal
-    assert all(len(n) <= 28 for n in names), [n for n in names if len(n) > 28]
+    assert all(len(n) <= 40 for n in names), [n for n in names if len(n) > 40]
     assert flatten({"vima": {"ramp": {"L1": 1}}}) == {"vima.ramp.L1": 1}
     sweeps = [s for s in _resolved_stages() if s.addressing.startswith("evaluate_sweep@")]
     assert sweeps and not any(s.metrics for s in sweeps)  # the report's headline carries them

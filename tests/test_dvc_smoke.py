@@ -103,11 +103,16 @@ def test_headline_metrics_are_the_declared_few(repo):
 
     shown = json.loads(sh(repo, DVC, "metrics", "show", "--json").stdout)
     files = next(iter(shown.values()))["data"]  # the workspace
-    assert len(files) == 24 and all(p.startswith("reports/metrics/") for p in files)
+    from dvc.repo import Repo
+
+    with Repo(str(repo)) as r:
+        declared = {str(m.def_path) for st in r.index.stages for m in st.metrics}
+    assert set(files) == declared and len(declared) >= 30  # every stage run but the sweep's writes one
+    assert all(p.startswith("reports/metrics/") for p in files)
     written = {k: v for p in files for k, v in flatten(json.loads((repo / p).read_text())).items()}
-    assert len(written) == 79 <= DAG_BUDGET
+    assert 2 * len(files) <= len(written) <= DAG_BUDGET
     numbers = {k: v for d in files.values() for k, v in flatten(d["data"]).items()}  # DVC leaves out nulls
-    assert set(numbers) <= set(written) and len(numbers) >= 75  # e.g. vima.ramp_enriched.L4: no L4 task
+    assert set(numbers) <= set(written) and len(numbers) >= len(written) - 4  # a level a run did not cover
     assert all(isinstance(v, int | float) for v in numbers.values())
 
 
@@ -180,4 +185,4 @@ def test_a_sweep_runs_on_dvcs_queue_and_reads_back_with_exp_show(repo):
                     found[data["name"]] = (data["params"]["params.yaml"]["data"]["retrieval"]["lam"], m)
     assert set(found) == {"lam0.5", "lam1"}, rows
     assert found["lam0.5"][0] == 0.5 and found["lam1"][0] == 1
-    assert set(found["lam1"][1]) == {"L1", "L2", "L3", "L4"}
+    assert set(found["lam1"][1]) == {"avg", "L4"}

@@ -36,8 +36,10 @@ def test_evaluate_headline_is_the_mean_over_tasks_per_level():
         "twist": {"L1": {"success_rate": 0.5}, "L2": {"success_rate": None}}}}
     h = evaluate.headline(cfg, metrics)
     assert str(h.path) == "reports/metrics/eval/vima-ramp.json" and h.key == "vima.ramp"
-    assert h.numbers == {"L1": 0.75, "L2": 0.0, "L3": None, "L4": None}
+    assert h.numbers == {"avg": 0.375, "L4": None}  # the mean of the covered levels (L1 0.75, L2 0.0)
+    metrics["tasks"]["twist"]["L4"] = {"success_rate": 0.25}
+    assert evaluate.headline(cfg, metrics).numbers == {"avg": round((0.75 + 0.0 + 0.25) / 3, 4), "L4": 0.25}
     assert evaluate.headline(compose(["eval.headline=null"]), metrics).path is None
     ravens = evaluate.headline(cfg, {"suite": "ravens", "agent": "oracle", "tasks": {
         "towers_of_hanoi": {"seen": {"mean_score": 0.5, "success_rate": 0.0}}}})
-    assert ravens.numbers == {"seen_score": 0.5, "unseen_score": None}
+    assert ravens.numbers == {"seen": 0.5, "unseen": None}

@@ -172,8 +172,12 @@ def test_train_actor_stage_few_steps_lowers_the_loss_and_round_trips(tiny_ravens
     assert m["data"]["steps"] >= 4 and m["train_fit"]["steps"] == m["data"]["steps"]
     assert 0.0 <= m["rollout"]["per_task"]["packing_shapes"]["mean_score"] <= 1.0
     assert (tmp_path / "fig.png").exists() and (tmp_path / "curves" / "actor_train.csv").exists()
-    head = json.loads((tmp_path / "actor.json").read_text())
-    assert head["rollout_mean_score"] == m["rollout_mean_score"] and "train_minutes" in head
+    detail = json.loads((tmp_path / "actor" / "metrics.json").read_text())
+    assert detail["rollout_mean_score"] == m["rollout_mean_score"] and detail["train"]["minutes"] > 0
+    assert not (tmp_path / "actor.json").exists()  # run() writes no headline; the command line does
+    head = train_actor.headline(cfg, m)
+    assert str(head.path) == str(tmp_path / "actor.json")
+    assert head.numbers["rollout_score"] == round(m["rollout_mean_score"], 4)
     # save / load: the reloaded network predicts the same
     net = ActorNet.from_pretrained(tmp_path / "actor")
     assert net.config == ActorConfig(**TINY)
