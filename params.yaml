@@ -115,7 +115,7 @@ report:
   headline: reports/metrics/report.json
   index_metrics: reports/data/index.json
   enriched_metrics: reports/data/enriched.json
-  gcmp_metrics: reports/metrics/gcmp.json
+  gcmp_metrics: models/gcmp/metrics.json
   agents: all
   ci_level: 0.95
   html: reports/index.html

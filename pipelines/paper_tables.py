@@ -352,7 +352,8 @@ def table7(runs: dict[str, Run], gcmp: dict | None, pub: dict, profile: str, ci:
         row = _row(name, run, missing, ci)
         t.rows.append([label, name, *row[3:], main_failure(run)])
     if gcmp:
-        t.notes.append("The detection side (mAP of GCMP) is in reports/metrics/gcmp.json and the GCMP section.")
+        t.notes.append("The detection side (mAP of GCMP per split, kind and IoU) is in models/gcmp/metrics.json "
+                       "(its headline: reports/metrics/gcmp.json).")
     t.notes.append(_published_note(pub, "table7"))
     return t
 

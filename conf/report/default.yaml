@@ -6,7 +6,7 @@ summary: reports/tables/summary.json   # per-agent level averages, the tables wr
 headline: reports/metrics/report.json  # the retrieval sweep's success per run: dvc.yaml's metrics
 index_metrics: reports/data/index.json      # retrieval accuracy -> reports/tables/retrieval.md
 enriched_metrics: reports/data/enriched.json  # the enrich stage's retrieval on reworded instructions (Table 3)
-gcmp_metrics: reports/metrics/gcmp.json       # GCMP's detection figures (Table 7's other side), where trained
+gcmp_metrics: models/gcmp/metrics.json        # GCMP's detection figures (Table 7's other side), where trained
 agents: all           # "all" or a list of agent names found under eval_root/<suite>/
 ci_level: 0.95        # Wilson interval
 html: reports/index.html   # the static HTML page (all tables, figures, key frames)
