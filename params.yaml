@@ -188,6 +188,12 @@ scenes:
       level: L1
       scenes: 4000
       seed_start: 0
+    pretrain:
+      split: pretrain
+      level: L1
+      scenes: 3000
+      seed_start: 10000
+      mix_pools: true
     val:
       split: val
       level: L1
@@ -258,6 +264,9 @@ demos:
   ravens_episodes: 20
 pretrain_vision:
   scenes_dir: data/scenes
+  train_splits:
+  - train
+  - pretrain
   out_dir: models/vision
   headline: reports/metrics/vision.json
   checkpoint_dir: .checkpoints/pretrain_vision
@@ -279,8 +288,8 @@ pretrain_vision:
     min_pixels: 6
     box_head: true
   train:
-    max_steps: 700
-    max_minutes: 6.0
+    max_steps: 1400
+    max_minutes: 40.0
     batch_size: 16
     lr: 0.002
     weight_decay: 0.05
@@ -360,7 +369,7 @@ gcmp:
     - name
     train:
       max_steps: 1200
-      max_minutes: 9.5
+      max_minutes: 30.0
       batch_size: 32
       lr: 0.0015
       weight_decay: 0.01
@@ -386,7 +395,7 @@ gcmp:
     modules_lr_scale: 0.5
     train:
       max_steps: 1000
-      max_minutes: 8.0
+      max_minutes: 25.0
       batch_size: 32
       lr: 0.002
       weight_decay: 0.01
@@ -660,7 +669,7 @@ actor:
     rotation_weight: 0.5
   train:
     max_steps: 600
-    max_minutes: 8.0
+    max_minutes: 15.0
     batch_size: 16
     lr: 0.001
     weight_decay: 0.01

@@ -136,14 +136,17 @@ def vision_config(cfg: DictConfig, classes: dict[str, list[str]]):
 
 
 def evaluate(model, data: SceneTensors, batch_size: int = 32) -> dict[str, float]:
-    """Per-cell accuracies of every head over ``data`` (pooled over cells)."""
+    """Accuracies of every head over ``data``: per cell (``<head>_acc``, ``<head>_object_acc`` over the
+    cells showing an object) and per object (``<head>_instance_acc``: one decision per object from its
+    cells' mean logits, :func:`pipelines.models.vision.instance_accuracy`)."""
     import torch
 
     from pipelines.models.training import iterate_minibatches
-    from pipelines.models.vision import cell_accuracy
+    from pipelines.models.vision import cell_accuracy, instance_accuracy
 
     sums: dict[str, float] = {}
     weights: dict[str, float] = {}
+    inst: dict[str, list[int]] = {}
     model.eval()
     with torch.no_grad():
         for sl in iterate_minibatches(len(data), batch_size):
@@ -151,6 +154,10 @@ def evaluate(model, data: SceneTensors, batch_size: int = 32) -> dict[str, float
             dev = next(model.parameters()).device
             logits = {k: v.cpu() for k, v in model.dense_logits(model(x.to(dev))).items()}
             acc = cell_accuracy(logits, t)
+            for head, (right, total) in instance_accuracy(logits, t).items():
+                c = inst.setdefault(head, [0, 0])
+                c[0] += right
+                c[1] += total
             n_fg = float((t["object"] >= 0).sum())
             n_all = float(t["object"].numel())
             for k, v in acc.items():
@@ -159,7 +166,9 @@ def evaluate(model, data: SceneTensors, batch_size: int = 32) -> dict[str, float
                 wgt = n_fg if "object_acc" in k else n_all
                 sums[k] = sums.get(k, 0.0) + v * wgt
                 weights[k] = weights.get(k, 0.0) + wgt
-    return {k: round(sums[k] / weights[k], 4) for k in sorted(sums) if weights[k] > 0}
+    out = {k: round(sums[k] / weights[k], 4) for k in sorted(sums) if weights[k] > 0}
+    out.update({f"{h}_instance_acc": round(r / n, 4) for h, (r, n) in sorted(inst.items()) if n})
+    return out
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
@@ -167,7 +176,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     import torch
 
     from pipelines.datasets.scenes import SceneStore, staged_output, write_json
-    from pipelines.models.training import TrainConfig, Trainer, as_dict, fingerprint, trainable_summary
+    from pipelines.models.training import TrainConfig, Trainer, fingerprint, schedule_fields, trainable_summary
     from pipelines.models.vision import VisionEncoder, dense_loss
 
     cfg = with_group(cfg, "pretrain_vision")
@@ -175,7 +184,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     tc = TrainConfig.from_dict(OmegaConf.to_container(pc.train, resolve=True))
     torch.set_num_threads(int(tc.threads or torch.get_num_threads()))
     store = SceneStore(_abs(pc.scenes_dir))
-    train_rows = list(store.rows("train", COLUMNS))
+    splits = [s for s in pc.train_splits if s in store.splits]
+    if not splits:
+        raise ValueError(f"pretrain_vision.train_splits {list(pc.train_splits)}: none is in {pc.scenes_dir} "
+                         f"(splits there: {list(store.splits)})")
+    train_rows = [r for s in splits for r in store.rows(s, COLUMNS)]
     classes = class_names(train_rows)
     vcfg = vision_config(cfg, classes)
     train = SceneTensors(train_rows, classes)
@@ -183,7 +196,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     test_rows = list(store.rows("test", COLUMNS)) if "test" in store.splits else []
     max_shift = int(pc.augment.max_shift_px)
     bg_weight = float(pc.background_weight)
-    log.info("pretrain_vision: %d train scenes, grid %s, classes %s", len(train), vcfg.grid,
+    log.info("pretrain_vision: %d train scenes (%s), grid %s, classes %s", len(train), "+".join(splits), vcfg.grid,
              {h: len(v) - 1 for h, v in classes.items()})
 
     torch.manual_seed(tc.seed)
@@ -208,9 +221,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         return {f"val_{k}": acc[k] for k in ("texture_object_acc", "colour_object_acc", "shape_object_acc",
                                              "foreground_acc") if k in acc}
 
-    fp = fingerprint({"model": vcfg.to_dict(), "train": {k: v for k, v in as_dict(tc).items()
-                                                        if k not in ("max_minutes", "resume", "progress",
-                                                                     "threads")},
+    fp = fingerprint({"model": vcfg.to_dict(), "train": schedule_fields(tc),
                       "augment": max_shift, "bg": bg_weight, "scenes": store.meta.get("config")})
     trainer = Trainer("vision", model, tc, loss_fn, batch_fn, eval_fn=eval_fn,
                       checkpoint_dir=_abs(pc.checkpoint_dir), phase="pretrain", fingerprint=fp)
@@ -224,10 +235,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     model = trainer.unwrapped
     metrics: dict[str, Any] = {
         "profile": cfg.get("profile", "default"),
-        "train": {"steps": result.step, "stopped_by": result.stopped_by,
-                  "minutes": round(result.elapsed_s / 60, 2),
-                  "samples_per_s": round(result.step * tc.batch_size * trainer.world / max(result.elapsed_s, 1e-9), 2),
-                  "scenes": len(train), "processes": trainer.world, **trainable_summary(model)},
+        "train": {**result.summary(tc, trainer.world), "scenes": len(train), **trainable_summary(model)},
         "grid": list(vcfg.grid), "classes": {h: len(v) - 1 for h, v in classes.items()},
     }
     if val is not None:
@@ -254,16 +262,17 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
 
 def headline(cfg: DictConfig, metrics: dict):
-    """``vision.id_shape_acc``, ``vision.id_texture_acc`` (test scenes at L1) and ``vision.ood_shape_acc``
-    (L2 / L3): per-object cell accuracies; every head and split: ``<out_dir>/metrics.json``."""
+    """Per-object accuracies (one decision per object, :func:`evaluate`): ``vision.id_shape_inst`` and
+    ``vision.id_texture_inst`` (test scenes at L1), ``vision.l2_texture_inst`` (L2: texture pools swapped
+    between roles) and ``vision.l2_shape_inst``; every head, split and per-cell figure: ``<out_dir>/metrics.json``."""
     from pipelines.headline import Headline, rnd
 
     def acc(split: str, head: str):
-        return rnd(metrics.get(split, {}).get(f"{head}_object_acc"))
+        return rnd(metrics.get(split, {}).get(f"{head}_instance_acc"))
 
     return Headline(cfg.pretrain_vision.get("headline"), "vision",
-                    {"id_shape_acc": acc("test_id", "shape"), "id_texture_acc": acc("test_id", "texture"),
-                     "ood_shape_acc": acc("test_ood", "shape")})
+                    {"id_shape_inst": acc("test_id", "shape"), "id_texture_inst": acc("test_id", "texture"),
+                     "l2_shape_inst": acc("test_L2", "shape"), "l2_texture_inst": acc("test_L2", "texture")})
 
 
 def main(argv: Sequence[str] | None = None) -> int:

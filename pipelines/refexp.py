@@ -127,6 +127,8 @@ def generate(cfg: DictConfig, progress: bool = True) -> tuple[dict[str, Any], di
     bar = tqdm(total=len(store), desc="refexp", unit="scene", file=sys.stderr, mininterval=1.0,
                disable=not progress or bool(os.environ.get("PIPELINES_NO_PROGRESS")))
     for split in store.splits:
+        if split == "pretrain":  # the vision tower's own scenes (mixed texture pools): no expressions
+            continue
         for scene in store.rows(split, SCENE_COLUMNS):
             objs = [GroundObject.from_row(o) for o in scene["objects"]]
             cands = candidates(objs, th)

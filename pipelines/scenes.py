@@ -51,13 +51,16 @@ MAX_DATASET_SEED = 100000  # evaluation seeds start here
 
 @dataclass(frozen=True)
 class Part:
-    """One block of scenes: ``scenes`` seeds from ``seed_start`` at ``level``, stored in ``split``."""
+    """One block of scenes: ``scenes`` seeds from ``seed_start`` at ``level``, stored in ``split``;
+    ``mix_pools``: objects take any of the level's textures whatever their role (the vision tower's
+    ``pretrain`` scenes)."""
 
     name: str
     split: str
     level: str
     scenes: int
     seed_start: int
+    mix_pools: bool = False
 
     @property
     def seeds(self) -> range:
@@ -92,7 +95,7 @@ def parts(cfg: DictConfig) -> list[Part]:
             raise ValueError(f"{where}.split must be one of {list(SPLITS)}, got {p['split']!r}")
         if p["level"] not in suite.levels:
             raise ValueError(f"{where}.level: unknown level {p['level']!r}; valid: {suite.level_names()}")
-        if p["split"] in ("train", "val") and p["level"] not in ids:
+        if p["split"] in ("train", "pretrain", "val") and p["level"] not in ids:
             raise ValueError(f"{where}: split {p['split']} must use an in-distribution level "
                              f"{sorted(ids)}, got {p['level']!r}")
         for k in ("scenes", "seed_start"):
@@ -101,8 +104,15 @@ def parts(cfg: DictConfig) -> list[Part]:
         if p["seed_start"] + p["scenes"] > MAX_DATASET_SEED:
             raise ValueError(f"{where}: seeds {p['seed_start']}..{p['seed_start'] + p['scenes'] - 1} reach "
                              f"{MAX_DATASET_SEED}, where evaluation seeds start")
+        unknown = set(p) - {"split", "level", "scenes", "seed_start", "mix_pools"}
+        if unknown:
+            raise ValueError(f"{where}: unknown keys {sorted(unknown)}; valid: split, level, scenes, seed_start, "
+                             f"mix_pools")
+        if not isinstance(p.get("mix_pools", False), bool):
+            raise ValueError(f"{where}.mix_pools must be true or false, got {p['mix_pools']!r}")
         if p["scenes"]:  # a part of 0 scenes is switched off
-            out.append(Part(name, p["split"], p["level"], p["scenes"], p["seed_start"]))
+            out.append(Part(name, p["split"], p["level"], p["scenes"], p["seed_start"],
+                            bool(p.get("mix_pools", False))))
     if not out:
         raise ValueError("scenes.parts: every part has 0 scenes")
     for a in out:
@@ -185,7 +195,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             for part in (p for p in plan if p.split == split):
                 level = suite.level(part.level)
                 for seed in part.seeds:
-                    objs = smp.sample(level, seed, wcfg)
+                    objs = smp.sample(level, seed, wcfg, mix_pools=part.mix_pools)
                     rec = render_scene(objs, wcfg, settle=bool(sc.settle))
                     rows.append({"scene_id": f"{split}-{part.level}-{seed:05d}", "split": split,
                                  "level": part.level, "distribution": "id" if part.level in ids else "ood",

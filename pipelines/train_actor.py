@@ -340,10 +340,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if not trainer.is_main:
         return {}
     net = trainer.unwrapped.eval()
-    if res.stopped_by == "max_minutes":
-        log.warning("actor: the %.1f-minute SAFETY CAP stopped training at step %d of %d: the step budget did not "
-                    "fit (a busy machine?); these numbers are of a shorter run", tc.max_minutes, res.step,
-                    tc.max_steps)
 
     # -- evaluation
     t1 = time.perf_counter()
@@ -352,10 +348,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         "data": {"source": ac.frames, "seconds": round(data_s, 1), "episodes": len({s.episode for s in steps}),
                  "steps": len(steps), "train_steps": len(train_idx), "test_steps": len(test_idx),
                  "sub_instructions": len(uniq), "per_task_steps": dict(Counter(s.task for s in steps))},
-        "train": {"steps": res.step, "max_steps": tc.max_steps, "stopped_by": res.stopped_by,
-                  "minutes": round(res.elapsed_s / 60, 2),
-                  "samples_per_s": round(res.step * tc.batch_size / max(res.elapsed_s, 1e-9), 2),
-                  **trainable_summary(net)},
+        "train": {**res.summary(tc, trainer.world), **trainable_summary(net)},
         "tolerance_m": tol, "rotation_tolerance_deg": rtol,
         "train_fit": {k: v for k, v in accuracy(net, data, train_idx, camera, tol, rtol, bs).items()
                       if k != "per_task"},

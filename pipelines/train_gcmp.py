@@ -252,7 +252,7 @@ def val_metrics(model, rows: RefexpRows, cells, batch_size: int) -> dict[str, fl
 
 def _phase(cfg: DictConfig, name: str, model, rows: RefexpRows, cells, val: RefexpRows | None, val_cells,
            step_offset: int, param_groups=None):
-    from pipelines.models.training import TrainConfig, Trainer, as_dict, fingerprint
+    from pipelines.models.training import TrainConfig, Trainer, fingerprint, schedule_fields
 
     pc = cfg.gcmp[name]
     tc = TrainConfig.from_dict(OmegaConf.to_container(pc.train, resolve=True))
@@ -268,8 +268,7 @@ def _phase(cfg: DictConfig, name: str, model, rows: RefexpRows, cells, val: Refe
     fp = fingerprint({"model": OmegaConf.to_container(cfg.gcmp.model, resolve=True), "phase": name,
                       "lora": OmegaConf.to_container(cfg.gcmp.lora, resolve=True),
                       "kinds": kinds, "rows": len(sub), "seed": int(cfg.gcmp.seed),
-                      "train": {k: v for k, v in as_dict(tc).items()
-                                if k not in ("max_minutes", "resume", "progress", "threads")},
+                      "train": schedule_fields(tc),
                       "prev": step_offset})
     trainer = Trainer("gcmp", model, tc, gcmp_loss, Batches(sub, cells, tc.batch_size, tc.seed),
                       param_groups=param_groups, eval_fn=eval_fn,
@@ -455,10 +454,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         trainer, res = _phase(cfg, "simple", model, train, train_cells, val, val_cells, offset)
         model = trainer.unwrapped
         curve.extend(res.curve)
-        phases["simple"] = {"steps": res.step, "stopped_by": res.stopped_by, "minutes": round(res.elapsed_s / 60, 2),
-                            "samples_per_s": round(res.step * trainer.config.batch_size * trainer.world
-                                                   / max(res.elapsed_s, 1e-9), 1),
-                            **trainable_summary(model)}
+        phases["simple"] = {**res.summary(trainer.config, trainer.world), **trainable_summary(model)}
         offset = res.step
     lc = gc.lora
     model = apply_lora(model, int(lc.r), int(lc.alpha), float(lc.dropout), list(lc.target_modules),
@@ -467,10 +463,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                           lora_param_groups(model, cfg))
     model = trainer.unwrapped
     curve.extend(res.curve)
-    phases["adapt"] = {"steps": res.step, "stopped_by": res.stopped_by, "minutes": round(res.elapsed_s / 60, 2),
-                       "samples_per_s": round(res.step * trainer.config.batch_size * trainer.world
-                                              / max(res.elapsed_s, 1e-9), 1),
-                       **trainable_summary(model)}
+    phases["adapt"] = {**res.summary(trainer.config, trainer.world), **trainable_summary(model)}
     if not trainer.is_main:
         return {}
     model.eval()

@@ -42,7 +42,7 @@ model:                                   # pipelines.models.actor.ActorConfig
 train:                                   # pipelines.models.training.TrainConfig
   max_steps: 600                         # the budget: optimizer steps (~0.35 s CPU each at batch 16 here); at 1200
                                          # held-out accuracy peaked by step 600 and then fell (overfitting)
-  max_minutes: 8.0                       # safety cap only; the stage logs a warning when it binds
+  max_minutes: 15.0                      # safety cap only (~3x the quiet time); when it binds the run says CUT SHORT
   batch_size: 16
   lr: 1.0e-3
   weight_decay: 0.01

@@ -8,6 +8,7 @@ sweep:
 scenes:
   parts:
     train: {scenes: 40}
+    pretrain: {scenes: 10}
     val: {scenes: 8}
     test_id: {scenes: 8}
     test_l2: {scenes: 5}

@@ -56,7 +56,7 @@ simple:                              # phase 1: by-name references, full trainin
   kinds: [name]
   train:                             # pipelines.models.training.TrainConfig
     max_steps: 1200                  # ~2.2 steps/s on 2 quiet cores: ~9 min
-    max_minutes: 9.5
+    max_minutes: 30.0                # safety cap only (~3x the quiet time); when it binds the run says CUT SHORT
     batch_size: 32
     lr: 1.5e-3
     weight_decay: 0.01
@@ -79,7 +79,7 @@ adapt:                               # phase 2: LoRA adaptation on all four kind
                                      # simple / complex mAP@0.5 65.0 / 15.5 against 66.9 / 17.7 at 0.5)
   train:
     max_steps: 1000                  # ~2.2 steps/s: ~7.5 min
-    max_minutes: 8.0
+    max_minutes: 25.0                # safety cap only
     batch_size: 32
     lr: 2.0e-3
     weight_decay: 0.01

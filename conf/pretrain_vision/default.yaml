@@ -3,6 +3,7 @@
 # Default profile: ~0.6M parameters, budget 6 of the 40 training minutes on 2 cores.
 # Paper profile: not run (GCMP, captioner and reward use the published towers), see conf/experiment/paper.yaml.
 scenes_dir: ${scenes.out_dir}        # input: the scenes stage's out
+train_splits: [train, pretrain]      # scene splits it trains on (those present); pretrain mixes the texture pools
 out_dir: models/vision               # config.json + model.safetensors + metrics.json (rewritten completely)
 headline: reports/metrics/vision.json # the three object-cell accuracies dvc.yaml declares as metrics
 checkpoint_dir: .checkpoints/pretrain_vision   # periodic checkpoints; a killed run resumes from the newest
@@ -22,8 +23,8 @@ model:                               # pipelines.models.vision.VisionConfig (ima
   min_pixels: 6                      # a cell is labelled with an object covering at least this many of its 64 pixels
   box_head: true                     # also regress the box of the object under each cell
 train:                               # pipelines.models.training.TrainConfig
-  max_steps: 700                     # optimizer steps (cosine schedule length)
-  max_minutes: 6.0                   # wall-clock cap (binds only on a slow or busy machine)
+  max_steps: 1400                    # optimizer steps: the budget (the cosine schedule spans them)
+  max_minutes: 40.0                  # safety cap only (~3x the quiet 2-core time); when it binds the run says CUT SHORT
   batch_size: 16                     # scenes per process per step
   lr: 2.0e-3                         # AdamW peak learning rate
   weight_decay: 0.05

@@ -15,12 +15,15 @@ sampler:                             # pipelines.datasets.scenes.SceneSampler
   p_same_colour: 0.3                 # chance it repeats an earlier object's base colour
   scale_range: [0.9, 1.1]            # size scale of dragged objects
   gap: 0.02                          # metres kept free between object footprints
-# One entry per part: split (train / val / test), level (its shape and texture pools), how many
+# One entry per part: split (train / pretrain / val / test), level (its shape and texture pools), how many
 # scenes, first seed (seeds are seed_start .. seed_start + scenes - 1, all below 100000, and the
 # ranges of one level never overlap). Test = in-distribution (L1, new seeds) + held out (L2's
 # swapped texture pools, L3's novel shapes and textures).
 parts:
   train:   {split: train, level: L1, scenes: 4000, seed_start: 0}
+  # the vision tower's extra scenes (no expressions): textures from both of L1's pools whatever the role,
+  # so the tower learns textures, not "which pool goes with which role" (L2 swaps the pools)
+  pretrain: {split: pretrain, level: L1, scenes: 3000, seed_start: 10000, mix_pools: true}
   val:     {split: val, level: L1, scenes: 60, seed_start: 20000}
   test_id: {split: test, level: L1, scenes: 120, seed_start: 40000}
   test_l2: {split: test, level: L2, scenes: 60, seed_start: 60000}

@@ -64,7 +64,10 @@ from pipelines.sim.world import ObjectInstance, World, WorldConfig
 from pipelines.tasks.base import Level, PlacementError, footprint_radius, sample_positions
 
 FORMAT = "pipelines.scenes/1"
-SPLITS = ("train", "val", "test")
+# "pretrain": scenes for the vision tower alone (refexp leaves them out): with ``mix_pools`` their
+# objects take textures from every pool of the level whatever their role, so the tower cannot learn
+# "dragged shapes wear pool A" (the shortcut that cost it L2's swapped pools, issue 9)
+SPLITS = ("train", "pretrain", "val", "test")
 CAMERAS = ("top", "front")
 
 _BOX = pa.list_(pa.float32(), 4)
@@ -115,12 +118,14 @@ class SceneSampler:
         if not 0.3 <= self.scale_range[0] <= self.scale_range[1] <= 3.0:
             raise ValueError(f"scale_range must be (low, high) inside [0.3, 3], got {self.scale_range}")
 
-    def sample(self, level: Level, seed: int, config: WorldConfig) -> list[ObjectInstance]:
-        """The objects (with poses) of scene ``seed`` at ``level``: same inputs, same objects."""
+    def sample(self, level: Level, seed: int, config: WorldConfig, mix_pools: bool = False) -> list[ObjectInstance]:
+        """The objects (with poses) of scene ``seed`` at ``level``: same inputs, same objects.
+        ``mix_pools``: every object draws its texture from all of the level's texture pools (dragged and
+        base), independently of its role."""
         ss = np.random.SeedSequence([int(seed), _stable(level.name), _stable("scenes")])
         for attempt in range(50):
             rng = np.random.default_rng(ss.spawn(attempt + 1)[-1])
-            objs = self._draw(rng, level)
+            objs = self._draw(rng, level, mix_pools)
             try:
                 xy = sample_positions(rng, [footprint_radius(o.shape, o.scale) for o in objs], config,
                                       gap=self.gap, margin=0.01)
@@ -135,7 +140,7 @@ class SceneSampler:
             return objs
         raise PlacementError(f"level {level.name} seed {seed}: no placement without overlap in 50 attempts")
 
-    def _draw(self, rng: np.random.Generator, level: Level) -> list[ObjectInstance]:
+    def _draw(self, rng: np.random.Generator, level: Level, mix_pools: bool = False) -> list[ObjectInstance]:
         lo, hi = self.n_objects
         n = int(rng.integers(lo, hi + 1))
         n_base = int(rng.integers(0, min(self.max_bases, n - 1) + 1)) if level.base_shapes else 0
@@ -144,6 +149,8 @@ class SceneSampler:
         for role in roles:
             shapes = level.base_shapes if role == "base" else level.dragged_shapes
             textures = level.base_textures if role == "base" else level.dragged_textures
+            if mix_pools:
+                textures = list(dict.fromkeys([*level.dragged_textures, *level.base_textures]))
             same_role = [o for o in out if o.meta["role"] == role]
             if same_role and rng.random() < self.p_same_shape:
                 shape = same_role[int(rng.integers(len(same_role)))].shape

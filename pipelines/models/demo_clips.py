@@ -355,16 +355,8 @@ class FrameCache:
 
 
 # ------------------------------------------------------------------------------ run identity
-#: TrainConfig fields that change how a run is carried out, not what it computes (kept out of fingerprints)
-RUNTIME_KEYS = ("max_minutes", "resume", "progress", "threads", "eval_every", "checkpoint_every", "log_every",
-                "keep_checkpoints")
-
-
-def schedule_fields(train_config) -> dict[str, Any]:
-    """The fields of a TrainConfig that decide the result (for checkpoint fingerprints)."""
-    from pipelines.models.training import as_dict
-
-    return {k: v for k, v in as_dict(train_config).items() if k not in RUNTIME_KEYS}
+# the one list of runtime keys lives with the training loop (re-exported for the stages that import it here)
+from pipelines.models.training import RUNTIME_KEYS, schedule_fields  # noqa: E402,F401
 
 
 def sidecar_hash(root: str | Path) -> str:

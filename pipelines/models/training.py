@@ -15,8 +15,12 @@
   a finished run is not re-run;
 - an early stop on a non-finite loss, before the bad step is applied, with a message that names
   the step (``TrainResult.stopped_by == "non_finite_loss"``);
-- two budgets, ``max_steps`` and ``max_minutes`` (wall clock, summed over resumptions); the
-  learning-rate decay follows whichever is closer to its end (:class:`BudgetSchedule`);
+- a budget in optimizer steps, ``max_steps``: the learning-rate schedule runs over steps
+  (:class:`StepSchedule`), so one commit, seed and thread count train the same weights on any
+  machine (a slower machine takes longer, it does not train less). ``max_minutes`` (wall clock,
+  summed over resumptions) is only a safety cap: when it binds the run is shorter than
+  configured, and it says so loudly (a warning naming the step reached, ``TrainResult.cut_short``,
+  ``cut_short: true`` in :meth:`TrainResult.summary`, which every stage writes to its metrics);
 - a learning curve (loss, learning rate and the eval metrics vs step) as CSV and JSON, and a
   matplotlib figure, via :class:`LearningCurve`;
 - ``accelerate launch`` (several processes or GPUs): it uses :class:`accelerate.Accelerator` when
@@ -112,7 +116,8 @@ class TrainConfig:
     """Hyper-parameters and budgets of one training run (one knob per field)."""
 
     max_steps: int = 1000                # optimizer steps (the cosine schedule spans these)
-    max_minutes: float | None = None     # wall-clock budget over all resumptions; None = no limit
+    max_minutes: float | None = None     # safety cap (wall clock, over all resumptions); None = none.
+    #                                      When it binds the run is cut short, loudly (TrainResult.cut_short)
     batch_size: int = 16                 # examples per process per step
     lr: float = 1e-3                     # peak learning rate (param groups may scale it: "lr_scale")
     weight_decay: float = 0.01           # AdamW weight decay (groups may override)
@@ -170,6 +175,21 @@ class TrainResult:
     @property
     def ok(self) -> bool:
         return self.stopped_by != "non_finite_loss"
+
+    @property
+    def cut_short(self) -> bool:
+        """The safety cap (``max_minutes``) stopped the run before ``max_steps``: its weights are of a
+        shorter run than configured, and every figure computed from them must say so."""
+        return self.stopped_by == "max_minutes"
+
+    def summary(self, config: TrainConfig, world: int = 1) -> dict[str, Any]:
+        """What a stage writes to its metrics about this run: steps reached of the budget, how it
+        stopped (``cut_short`` true when the clock cut it), minutes and training throughput."""
+        minutes = self.elapsed_s / 60
+        return {"steps": int(self.step), "max_steps": int(config.max_steps), "stopped_by": self.stopped_by,
+                "cut_short": self.cut_short, "minutes": round(minutes, 2),
+                "samples_per_s": round(self.step * config.batch_size * world / self.elapsed_s, 2) if self.elapsed_s else None,
+                "threads": config.threads, "world": int(world)}
 
 
 class NonFiniteLossError(RuntimeError):
@@ -288,16 +308,14 @@ def _accelerator(cpu: bool | None = None):
     return Accelerator(cpu=bool(cpu), kwargs_handlers=kw)
 
 
-class BudgetSchedule:
+class StepSchedule:
     """Learning rate: linear warm-up over ``warmup_steps``, then cosine / linear / constant decay over
-    the training *progress*, ``max(step / max_steps, minutes / max_minutes)``.
-
-    With a wall-clock budget the decay therefore ends when the budget does, even on a slow or busy
-    machine (where the minutes bind first and the run is, by nature, not step-for-step
-    reproducible); without one, progress is the step count and the schedule is deterministic.
+    the optimizer steps, ``step / max_steps``. It depends on nothing but the step count, so the
+    schedule (and with fixed seeds and thread count, the run) is the same on any machine; the
+    wall-clock cap never bends it (a run cut by the clock ends mid-schedule, and says so).
 
     >>> opt = torch.optim.SGD([torch.nn.Parameter(torch.zeros(1))], lr=1.0)
-    >>> s = BudgetSchedule(opt, TrainConfig(max_steps=10, warmup_steps=2, schedule="linear", min_lr_ratio=0.0))
+    >>> s = StepSchedule(opt, TrainConfig(max_steps=10, warmup_steps=2, schedule="linear", min_lr_ratio=0.0))
     >>> [round(s.step(k / 10) or s.get_last_lr()[0], 2) for k in range(1, 11)]
     [1.0, 1.0, 0.88, 0.75, 0.62, 0.5, 0.38, 0.25, 0.13, 0.0]
     """
@@ -328,7 +346,7 @@ class BudgetSchedule:
             g["lr"] = base * m
 
     def step(self, progress: float) -> None:
-        """Called after each optimizer step with the progress reached."""
+        """Called after each optimizer step with the progress reached (``step / max_steps``)."""
         self.step_count += 1
         self.progress = max(self.progress, float(progress))
         self._apply()
@@ -399,7 +417,7 @@ class Trainer:
         else:
             self.model = model
         # not handed to accelerate: its wrapper steps a scheduler once per process
-        self.scheduler = BudgetSchedule(self.optimizer, config)
+        self.scheduler = StepSchedule(self.optimizer, config)
         self.curve = LearningCurve()
         self.step = 0
         self.elapsed_s = 0.0
@@ -514,7 +532,7 @@ class Trainer:
 
     # -- training
     def fit(self) -> TrainResult:
-        """Train until ``max_steps`` or ``max_minutes`` (or a non-finite loss); see TrainResult."""
+        """Train ``max_steps`` steps (or until the ``max_minutes`` safety cap or a non-finite loss); see TrainResult."""
         from tqdm import tqdm
 
         cfg = self.config
@@ -569,7 +587,7 @@ class Trainer:
             self.elapsed_s += now - t_last
             t_last = now
             by_steps, by_time = self._max([self.step / cfg.max_steps, self.elapsed_s / budget_s])
-            self.scheduler.step(max(by_steps, by_time))
+            self.scheduler.step(by_steps)
             time_up = by_time >= 1
             window.append(float(loss.detach()))
             bar.update()
@@ -597,7 +615,16 @@ class Trainer:
             last_ckpt = self.save_checkpoint() or last_ckpt
             message = (f"{self.name}: phase {self.phase!r} stopped by {stopped_by} at step {self.step} "
                        f"after {self.elapsed_s / 60:.2f} min")
-            log.info(message)
+            if stopped_by == "max_minutes":
+                message = (f"{self.name}: phase {self.phase!r} CUT SHORT by the {cfg.max_minutes} min safety cap at "
+                           f"step {self.step} of {cfg.max_steps} ({self.elapsed_s / 60:.2f} min): its weights and "
+                           f"metrics are of a shorter run than configured (a slow or busy machine?). Raise or drop "
+                           f"max_minutes and rerun for the configured model.")
+                log.warning(message)
+                if self.is_main:
+                    print(f"WARNING: {message}", file=sys.stderr, flush=True)
+            else:
+                log.info(message)
         self.model.eval()
         return TrainResult(self.step, stopped_by, message, self.elapsed_s, self.curve, last_ckpt, samples)
 
@@ -660,6 +687,18 @@ def trainable_summary(model: torch.nn.Module) -> dict[str, int]:
     total = sum(p.numel() for p in model.parameters())
     train = sum(p.numel() for p in model.parameters() if p.requires_grad)
     return {"parameters": int(total), "trainable": int(train)}
+
+
+# Fields of TrainConfig that do not change the weights a run trains: left out of run fingerprints, so
+# a resume with another cap, thread count or progress setting still resumes (threads do change the
+# floating-point order: results are identical for one thread count, see README's model section).
+RUNTIME_KEYS = ("max_minutes", "resume", "progress", "threads", "eval_every", "checkpoint_every", "log_every",
+                "keep_checkpoints")
+
+
+def schedule_fields(config: TrainConfig) -> dict[str, Any]:
+    """The fields of ``config`` that decide the trained weights (everything but :data:`RUNTIME_KEYS`)."""
+    return {k: v for k, v in as_dict(config).items() if k not in RUNTIME_KEYS}
 
 
 def as_dict(config: TrainConfig) -> dict[str, Any]:

@@ -270,3 +270,35 @@ def cell_accuracy(logits: dict[str, torch.Tensor], targets: dict[str, torch.Tens
     pred_fg = logits[any_head].reshape(-1, logits[any_head].shape[-1]).argmax(-1) != 0
     out["foreground_acc"] = float((pred_fg == fg).float().mean())
     return out
+
+
+def instance_accuracy(logits: dict[str, torch.Tensor], targets: dict[str, torch.Tensor]) -> dict[str, tuple[int, int]]:
+    """Per head: (objects classified right, objects with a label), one decision per object: the argmax of
+    its cells' mean logits (how a consumer reads an object's tags). Objects whose class the tower does not
+    know (novel shapes, label -100) are not counted.
+
+    >>> lg = {"shape": torch.tensor([[[0.0, 2.0, 0.0], [0.0, 0.0, 1.0], [0.0, 3.0, 0.0]]])}
+    >>> t = {"object": torch.tensor([[0, 0, 1]]), "shape": torch.tensor([[1, 1, 2]])}
+    >>> instance_accuracy(lg, t)
+    {'shape': (1, 2)}
+    """
+    out: dict[str, tuple[int, int]] = {}
+    obj = targets["object"].reshape(targets["object"].shape[0], -1)
+    for head, lg in logits.items():
+        if head == "box":
+            continue
+        lab = targets[head].reshape(obj.shape)
+        flat = lg.reshape(obj.shape[0], obj.shape[1], lg.shape[-1]).float()
+        right = total = 0
+        for b in range(obj.shape[0]):
+            for k in torch.unique(obj[b]).tolist():
+                if k < 0:
+                    continue
+                cells = (obj[b] == k) & (lab[b] != -100)
+                if not cells.any():
+                    continue
+                label = int(torch.mode(lab[b][cells]).values)
+                right += int(int(flat[b][cells].mean(0).argmax()) == label)
+                total += 1
+        out[head] = (right, total)
+    return out

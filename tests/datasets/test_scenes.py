@@ -122,7 +122,42 @@ def test_sampler_is_seeded_and_repeats_attributes():
         SceneSampler(n_objects=(4, 2))
 
 
+def test_mixed_pools_give_dragged_objects_base_textures_and_keep_roles_apart_otherwise():
+    """``mix_pools`` (the vision tower's pretrain scenes) draws textures independently of the role;
+    without it, dragged objects keep the level's dragged pool (L1: pool A) and bases pool B."""
+    from pipelines.sim.world import WorldConfig
+
+    lv = load_suite("vima").level("L1")
+    only_base = set(lv.base_textures) - set(lv.dragged_textures)
+    assert only_base  # L1's pools differ, or the test could not tell them apart
+    s = SceneSampler()
+    plain = [o for seed in range(40) for o in s.sample(lv, seed, WorldConfig()) if o.meta["role"] == "dragged"]
+    mixed = [o for seed in range(40) for o in s.sample(lv, seed, WorldConfig(), mix_pools=True)
+             if o.meta["role"] == "dragged"]
+    assert all(o.texture in lv.dragged_textures for o in plain)
+    assert sum(o.texture in only_base for o in mixed) >= 0.2 * len(mixed)
+    assert {o.shape for o in mixed} <= set(lv.dragged_shapes)  # shapes still follow the role
+
+
+def test_pretrain_part_is_stored_apart_and_refexp_skips_it(tmp_path):
+    from pipelines import refexp
+
+    parts = {**PARTS, "pretrain": {"split": "pretrain", "level": "L1", "scenes": 2, "seed_start": 10000,
+                                   "mix_pools": True}}
+    cfg = tiny_cfg(tmp_path, parts)
+    scenes.run(cfg)
+    store = SceneStore(tmp_path / "scenes")
+    assert "pretrain" in store.splits and len(list(store.rows("pretrain", ["scene_id"]))) == 2
+    cfg.refexp.out_dir, cfg.refexp.metrics = str(tmp_path / "refexp"), str(tmp_path / "refexp.json")
+    cfg.refexp.scenes_dir = str(tmp_path / "scenes")
+    m = refexp.run(cfg)
+    assert "pretrain" not in m["splits"] and "train" in m["splits"]
+
+
 @pytest.mark.parametrize("change,match", [
+    ({"train": {"mix_pools": "yes"}}, r"scenes.parts.train.mix_pools must be true or false"),
+    ({"train": {"pools": "mixed"}}, r"scenes.parts.train: unknown keys \['pools'\]"),
+    ({"train": {"split": "pretrain", "level": "L2"}}, r"split pretrain must use an in-distribution level"),
     ({"train": {"level": "L9"}}, r"scenes.parts.train.level: unknown level 'L9'"),
     ({"train": {"level": "L3"}}, r"scenes.parts.train: split train must use an in-distribution level"),
     ({"train": {"split": "dev"}}, r"scenes.parts.train.split must be one of"),

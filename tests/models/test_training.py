@@ -110,10 +110,37 @@ def test_wall_clock_budget_stops_early(tmp_path):
         time.sleep(0.02)
         return _batch_fn(step, rank, world)
 
-    res = Trainer("slow", _model(), _config(max_steps=10_000, max_minutes=0.3 / 60), _loss_fn, slow_batches,
-                  checkpoint_dir=tmp_path, fingerprint="s").fit()
+    t = Trainer("slow", _model(), _config(max_steps=10_000, max_minutes=0.3 / 60, schedule="linear",
+                                          min_lr_ratio=0.0), _loss_fn, slow_batches,
+                checkpoint_dir=tmp_path, fingerprint="s")
+    res = t.fit()
     assert res.stopped_by == "max_minutes" and 3 <= res.step < 100
-    assert "max_minutes" in res.message
+    assert res.cut_short and "CUT SHORT" in res.message and f"step {res.step} of 10000" in res.message
+    summary = res.summary(t.config)
+    assert summary["cut_short"] is True and summary["steps"] == res.step and summary["max_steps"] == 10_000
+    # the schedule follows the steps, never the clock: cut early, the lr is still near its peak
+    assert t.scheduler.get_last_lr()[0] == pytest.approx(0.01 * (1 - res.step / 10_000), rel=1e-3)
+
+
+def test_a_run_is_the_same_whatever_the_clock_and_the_machine_load(tmp_path):
+    """Same seed, config and thread count -> bitwise-identical weights, curve and lr, even when one run
+    is slowed (a busy machine) and carries a generous safety cap (issue 9: budgets in steps)."""
+    import time
+
+    def slow_batches(step, rank, world):
+        time.sleep(0.005)
+        return _batch_fn(step, rank, world)
+
+    runs = []
+    for i, (batches, cap) in enumerate(((_batch_fn, None), (slow_batches, 5.0))):
+        t = Trainer("same", _model(), _config(max_steps=30, threads=2, max_minutes=cap, checkpoint_every=0),
+                    _loss_fn, batches, checkpoint_dir=tmp_path / str(i), fingerprint="same")
+        res = t.fit()
+        assert res.stopped_by == "max_steps" and not res.cut_short
+        runs.append((_weights(t.unwrapped), [r["loss"] for r in res.curve.rows if "loss" in r],
+                     t.scheduler.get_last_lr()))
+    (w0, loss0, lr0), (w1, loss1, lr1) = runs
+    assert all(torch.equal(w0[k], w1[k]) for k in w0) and loss0 == loss1 and lr0 == lr1
 
 
 def test_learning_curve_files_and_figure(tmp_path):

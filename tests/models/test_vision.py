@@ -108,3 +108,29 @@ def test_pretrain_stage_writes_model_metrics_and_curve(tiny_vision):
     assert (tmp / "figures" / "vision_learning_curve.png").exists() and (tmp / "curves" / "vision.csv").exists()
     enc = VisionEncoder.from_pretrained(out)
     assert enc.grid == (16, 32)
+
+
+def test_pretrain_stage_is_reproducible_bit_for_bit(tiny_data, tmp_path):
+    """Two runs of the stage with one commit, seed and thread count write identical weights and
+    metrics (timings aside): the numbers in README's model table can be reproduced exactly."""
+    from omegaconf import OmegaConf
+
+    from pipelines import pretrain_vision
+
+    _, cfg = tiny_data
+    outs = []
+    for i in range(2):
+        c = OmegaConf.merge(cfg, OmegaConf.create({"pretrain_vision": {
+            "out_dir": str(tmp_path / f"v{i}"), "checkpoint_dir": str(tmp_path / f"ck{i}"),
+            "curve": str(tmp_path / f"c{i}" / "vision"), "figure": str(tmp_path / f"f{i}.png"),
+            "train": {"max_steps": 4, "threads": 2}}}))
+        m = pretrain_vision.run(c)
+        outs.append((m, (tmp_path / f"v{i}" / "model.safetensors").read_bytes()))
+    (m0, w0), (m1, w1) = outs
+    assert w0 == w1
+
+    def untimed(d):
+        skip = {"minutes", "samples_per_s", "seconds", "ms_per_image", "stage_minutes"}
+        return {k: untimed(v) if isinstance(v, dict) else v for k, v in d.items() if k not in skip}
+
+    assert untimed(m0) == untimed(m1) and m0["train"]["steps"] == 4 and not m0["train"]["cut_short"]
