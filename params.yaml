@@ -288,7 +288,7 @@ pretrain_vision:
     min_pixels: 6
     box_head: true
   train:
-    max_steps: 1400
+    max_steps: 2000
     max_minutes: 40.0
     batch_size: 16
     lr: 0.002
@@ -299,7 +299,7 @@ pretrain_vision:
     grad_clip: 1.0
     seed: 0
     log_every: 10
-    eval_every: 100
+    eval_every: 200
     checkpoint_every: 100
     keep_checkpoints: 2
     resume: true

@@ -23,7 +23,7 @@ model:                               # pipelines.models.vision.VisionConfig (ima
   min_pixels: 6                      # a cell is labelled with an object covering at least this many of its 64 pixels
   box_head: true                     # also regress the box of the object under each cell
 train:                               # pipelines.models.training.TrainConfig
-  max_steps: 1400                    # optimizer steps: the budget (the cosine schedule spans them)
+  max_steps: 2000                    # optimizer steps: the budget (the cosine schedule spans them)
   max_minutes: 40.0                  # safety cap only (~3x the quiet 2-core time); when it binds the run says CUT SHORT
   batch_size: 16                     # scenes per process per step
   lr: 2.0e-3                         # AdamW peak learning rate
@@ -34,7 +34,7 @@ train:                               # pipelines.models.training.TrainConfig
   grad_clip: 1.0
   seed: ${seed}
   log_every: 10                      # steps per learning-curve row
-  eval_every: 100                    # steps per val evaluation (curve points)
+  eval_every: 200                    # steps per val evaluation (curve points)
   checkpoint_every: 100              # steps per checkpoint
   keep_checkpoints: 2
   resume: true

@@ -159,6 +159,10 @@ class McapEpisodeWriter:
             "pose1": [float(v) for v in action["pose1"]], "rotation": float(action.get("rotation", 0.0))}
         self._write("/action", n, json.dumps(body, sort_keys=True).encode())
 
+    def json(self, topic: str, n: int, body: dict) -> None:
+        """A JSON message on ``topic`` at frame ``n`` (Foxglove plots its numeric fields)."""
+        self._write(topic, n, json.dumps(body, sort_keys=True).encode())
+
     def log(self, topic: str, n: int, message: str, name: str, level: str = "INFO") -> None:
         """A foxglove.Log message on ``topic`` at frame ``n``."""
         Log = self._types["Log"]
@@ -194,6 +198,25 @@ def _subgoal_logs(w: McapEpisodeWriter, ep_subgoals) -> None:
     for g in ep_subgoals:
         w.log("/subinstruction", g.start, f"{g.text} | positive: {g.positive} | negative: {g.negative}",
               name=f"subgoal {g.index}")
+
+
+def _loop_logs(w: McapEpisodeWriter, steps: list[dict] | None, action_frame: list[int]) -> None:
+    """A reason-act agent's steps on the timeline (MultiReAct, issue 11): each step as a foxglove.Log on
+    ``/react/step`` ("Thought ... | Action ... | Observation ..."), and each ``get_reward`` result as JSON on
+    ``/react/reward`` (``{"step", "subgoal", "reward", "score"}``, the sub-goal as the planner named it;
+    Foxglove plots the numbers), at the frame where the robot stood when the step ended (after its
+    ``env_steps``-th action; frame 0 before any)."""
+    for s in steps or []:
+        k = int(s.get("env_steps", 0))
+        n = action_frame[min(k, len(action_frame)) - 1] if k and action_frame else 0
+        text = (f"Thought: {s.get('thought', '')} | Action: {s.get('action', '')} | "
+                f"Observation: {s.get('observation', '')}")
+        w.log("/react/step", n, text[:2000], name=f"step {s.get('step')}", level="WARNING" if s.get("malformed")
+              else "INFO")
+        if s.get("tool") == "get_reward" and s.get("reward") is not None:
+            body = {"step": int(s.get("step", 0)), "subgoal": str(s.get("arg", "")),
+                    "reward": float(s["reward"]), "score": float(s.get("score", 0.0))}
+            w.json("/react/reward", n, body)
 
 
 def _outcome_log(w: McapEpisodeWriter, n: int, outcome: str, reason: str) -> None:
@@ -262,6 +285,7 @@ class McapRecorder:
 
         def on_step(fact, info) -> None:
             self.writer.action(fact.frames[0], fact.step, self.trace.actions[-1])
+            self._action_frame.append(int(fact.frames[1]) - 1)  # the settled frame after action k
 
         self.trace = EpisodeTrace(keep_frames=False, on_frame_cb=on_frame, on_step_cb=on_step)
         try:
@@ -291,6 +315,7 @@ class McapRecorder:
             seed = int(env.episode.seed)
             ep = episode_from_trace(env, trace, seed, info, w.fps)
             _subgoal_logs(w, trace.subgoals())
+            _loop_logs(w, getattr(result, "trace", None), self._action_frame)
             _outcome_log(w, max(trace.n_frames - 1, 0), outcome, why)
             meta = _metadata(ep, self.agent)
             meta["outcome"] = outcome
@@ -338,7 +363,8 @@ def read_mcap(path: str | Path) -> dict[str, Any]:
         raise FileNotFoundError(f"{path} does not exist")
     counts: dict[str, int] = {}
     schemas: dict[str, str] = {}
-    texts: dict[str, list[str]] = {"/subinstruction": [], "/outcome": [], "/action": []}
+    texts: dict[str, list] = {"/subinstruction": [], "/outcome": [], "/action": [], "/react/step": [],
+                              "/react/reward": []}
     try:
         with open(path, "rb") as fh:
             reader = make_reader(fh)
@@ -346,14 +372,17 @@ def read_mcap(path: str | Path) -> dict[str, Any]:
             for schema, channel, message, decoded in _iter(reader):
                 counts[channel.topic] = counts.get(channel.topic, 0) + 1
                 schemas[channel.topic] = schema.name if schema else ""
-                if channel.topic in ("/subinstruction", "/outcome"):
+                if channel.topic in ("/subinstruction", "/outcome", "/react/step"):
                     texts[channel.topic].append(decoded.message)
                 elif channel.topic == "/action":
                     texts["/action"].append(json.loads(message.data))
+                elif channel.topic == "/react/reward":
+                    texts["/react/reward"].append({**json.loads(message.data), "log_time": int(message.log_time)})
     except Exception as exc:  # noqa: BLE001 - the mcap library raises many types on bad bytes
         raise ValueError(f"{path}: not a readable MCAP file ({type(exc).__name__}: {exc})") from None
     return {"path": str(path), "counts": counts, "schemas": schemas, "metadata": meta.get("episode", {}),
-            "subinstructions": texts["/subinstruction"], "outcome": texts["/outcome"], "actions": texts["/action"]}
+            "subinstructions": texts["/subinstruction"], "outcome": texts["/outcome"], "actions": texts["/action"],
+            "react_steps": texts["/react/step"], "rewards": texts["/react/reward"]}
 
 
 def _iter(reader):
