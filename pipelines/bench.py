@@ -9,12 +9,18 @@ Commands:
     python -m pipelines.bench eval                # reports/bench/eval.json (1 vs 2 worker processes)
     python -m pipelines.bench models --cores all  # reports/bench/models.json (vision, GCMP, captioner, reward)
     OMP_WAIT_POLICY=ACTIVE python -m pipelines.bench models --cores all --out reports/bench/models_omp_active.json
+    python -m pipelines.bench omp                 # reports/bench/omp.json: training speed per OpenMP wait policy
 
 ``sim`` measures render frames/s per camera (RGB and segmentation), physics steps/s, and oracle
 episodes/s (and mean score) per task of every suite, all in one process pinned to one core
 (``--cores``, a comma list of CPU ids; ``--cores all`` to not pin). An oracle episode counts
 everything a user pays for: sampling, building the MuJoCo model, settling, prompt-asset images,
 both cameras rendered after every action, and the success check.
+
+``omp`` runs the ``models`` training benchmark (vision tower and GCMP) in a fresh process per
+OpenMP wait policy (PASSIVE, ACTIVE, and the library default, on 2 threads; PASSIVE on 1), interleaved
+over ``--episodes``/10 rounds (at least 2) so a load change hits every setting alike, and records the
+1-minute load average before each (a loaded machine favours PASSIVE: read the figure beside it).
 
 ``models`` times training steps (samples/s) and single-query inference (ms) of the vision tower,
 GCMP, the captioner and the reward at their configured sizes, with the trained weights under
@@ -30,6 +36,7 @@ import platform
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from pipelines.config import ROOT
 
@@ -197,10 +204,44 @@ def _write(name: str, result: dict, out: str | None = None) -> Path:
     return path
 
 
+def bench_omp(rounds: int = 2, steps: int = 8) -> dict[str, Any]:
+    """Training samples/s of the vision tower and GCMP per (OMP_WAIT_POLICY, threads), each in a fresh
+    process (the policy is read when torch loads); medians over ``rounds`` interleaved rounds."""
+    import statistics
+    import subprocess
+
+    settings = [("PASSIVE", 2), ("ACTIVE", 2), ("default", 2), ("PASSIVE", 1)]
+    code = ("import json,sys; from pipelines.models.bench import bench_models; "
+            f"r = bench_models(steps={steps}, queries=1, only=['vision', 'gcmp'], threads=int(sys.argv[1])); "
+            "g = {f'gcmp_{k}': v['train_samples_per_s'] for k, v in r['gcmp'].items() "
+            "if isinstance(v, dict) and 'train_samples_per_s' in v}; "
+            "print(json.dumps({'vision': r['vision']['train_samples_per_s'], **g}))")
+    runs: dict[str, list[dict[str, float]]] = {}
+    for _ in range(rounds):
+        for policy, threads in settings:
+            env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+            if policy != "default":
+                env["OMP_WAIT_POLICY"] = policy
+            else:
+                env["PIPELINES_OMP_DEFAULT"] = "1"  # pipelines.models would otherwise pick PASSIVE
+            load = os.getloadavg()[0]
+            out = subprocess.run([sys.executable, "-c", code, str(threads)], env=env, capture_output=True,
+                                 text=True, cwd=str(Path(__file__).resolve().parents[1]))
+            if out.returncode:
+                raise RuntimeError(f"bench omp ({policy}, {threads} threads) failed:\n{out.stderr[-2000:]}")
+            row = json.loads(out.stdout.strip().splitlines()[-1])
+            runs.setdefault(f"{policy}/{threads}", []).append({**row, "load_average_1min": round(load, 2)})
+    models = [m for m in next(iter(runs.values()))[0] if m != "load_average_1min"]
+    table = {k: {m: round(statistics.median(r[m] for r in v), 2) for m in models}
+             | {"load_average_1min": [r["load_average_1min"] for r in v]} for k, v in runs.items()}
+    best = {m: max(table, key=lambda k: table[k][m]) for m in models}
+    return {"samples_per_s": table, "fastest": best, "rounds": rounds, "steps": steps}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pipelines.bench", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=["sim", "planning", "data", "models", "eval"])
+    ap.add_argument("what", choices=["sim", "planning", "data", "models", "eval", "omp"])
     ap.add_argument("--episodes", type=int, default=20, help="oracle episodes per task (sim)")
     ap.add_argument("--tasks", default="", help="comma list of tasks (sim; default all)")
     ap.add_argument("--suites", default="", help="comma list of suites (sim; default all)")
@@ -224,6 +265,8 @@ def main(argv: list[str] | None = None) -> int:
         result = {"benchmark": "eval", **meta, **bench_eval(max(1, args.episodes // 5), args.agent)}
     elif args.what == "planning":
         result = {"benchmark": "planning", **meta, **bench_planning()}
+    elif args.what == "omp":
+        result = {"benchmark": "omp", **meta, **bench_omp(rounds=max(2, args.episodes // 10))}
     elif args.what == "models":
         from pipelines.models.bench import bench_models
         from pipelines.models.bench_multireact import bench_captioner_reward

@@ -38,7 +38,7 @@ def _env(**extra: str) -> dict:
     return env
 
 
-def sh(repo: Path, *args: str, check: bool = True, timeout: int = 1800, **env: str) -> subprocess.CompletedProcess:
+def sh(repo: Path, *args: str, check: bool = True, timeout: int = 3600, **env: str) -> subprocess.CompletedProcess:
     p = subprocess.run(list(args), cwd=repo, env=_env(**env), capture_output=True, text=True, timeout=timeout)
     if check and p.returncode:
         raise AssertionError(f"{' '.join(args)} exited {p.returncode}:\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}")

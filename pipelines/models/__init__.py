@@ -16,4 +16,5 @@ work 5-20x slower (measured: a 3-layer T5 encoder pass went from 5 ms to 100-400
 
 import os
 
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+if not os.environ.get("PIPELINES_OMP_DEFAULT"):  # set by `python -m pipelines.bench omp` to measure the default
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
