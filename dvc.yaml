@@ -421,6 +421,48 @@ stages:
         - reports/metrics/eval/${item.suite}-${item.agent}.json:
             cache: false
 
+  evaluate_multireact:
+    # MultiReAct with its learned captioner and reward (issue 11: Table 1's MultiReAct columns); both runs
+    # depend on the three MultiReAct models (multireact_cap does not use the actor: an actor change reruns
+    # it for nothing, the price of one foreach; DVC cannot interpolate a per-item list of deps)
+    foreach:
+      ravens-multireact_cap: {suite: ravens, agent: multireact_cap}
+      ravens-multireact_il: {suite: ravens, agent: multireact_il}
+    do:
+      cmd: python -m pipelines.evaluate --params params.yaml suite=${item.suite} agent=${item.agent}
+      deps:
+        - pipelines/evaluate.py
+        - pipelines/evaluation
+        - pipelines/config.py
+        - pipelines/agents
+        - pipelines/tasks
+        - pipelines/sim
+        - pipelines/planning
+        - pipelines/perception
+        - pipelines/models
+        - codebase
+        - conf/agent/${item.agent}.yaml
+        - conf/suite/${item.suite}.yaml
+        - models/captioner
+        - models/reward
+        - models/actor
+      params:
+        - eval
+        - sim
+        - suite
+        - profile
+        - retrieval
+        - llm
+      outs:
+        - reports/eval/${item.suite}/${item.agent}/episodes.parquet
+        - reports/eval/${item.suite}/${item.agent}/keyframes
+        - reports/eval/${item.suite}/${item.agent}/traces
+        - reports/eval/${item.suite}/${item.agent}/metrics.json:  # per task and level (the report reads it)
+            cache: false
+      metrics:
+        - reports/metrics/eval/${item.suite}-${item.agent}.json:
+            cache: false
+
   evaluate_enriched:
     # `ramp` on the enriched test set (RoboMP² Table 3): the same episodes, the reworded instructions
     cmd: >-

@@ -15,7 +15,8 @@ def _grid() -> dict[str, dict]:
 
 
 def _learned() -> dict[str, dict]:
-    return DVC["stages"]["evaluate_learned"]["foreach"]
+    """Runs of agents that need trained models: evaluate_learned (one model each) and evaluate_multireact."""
+    return {**DVC["stages"]["evaluate_learned"]["foreach"], **DVC["stages"]["evaluate_multireact"]["foreach"]}
 
 
 def _needs_llm(agent: str) -> bool:
@@ -32,10 +33,16 @@ def test_grid_entries_name_their_suite_and_agent_and_exist():
         assert (ROOT / "conf" / "agent" / f"{item['agent']}.yaml").exists(), key
         assert (ROOT / "conf" / "suite" / f"{item['suite']}.yaml").exists(), key
         assert item["suite"] in suites(), f"{key}: {item['suite']!r} is not a registered suite package"
-    for key, item in _learned().items():
+    produced = [o for st in DVC["stages"].values() for o in st.get("outs", [])]
+    for key, item in DVC["stages"]["evaluate_learned"]["foreach"].items():
         assert set(item) == {"suite", "agent", "model"} and key == f"{item['suite']}-{item['agent']}", key
-        produced = [o for st in DVC["stages"].values() for o in st.get("outs", [])]
         assert item["model"] in produced, f"{key}: no stage produces {item['model']}"
+    mr = DVC["stages"]["evaluate_multireact"]
+    for key, item in mr["foreach"].items():
+        assert set(item) == {"suite", "agent"} and key == f"{item['suite']}-{item['agent']}", key
+        cfg = yaml.safe_load((ROOT / "conf" / "agent" / f"{item['agent']}.yaml").read_text())
+        used = [cfg["captioner"].get("model"), cfg["reward"].get("model"), cfg["actor"].get("model")]
+        assert all(m in mr["do"]["deps"] and m in produced for m in used if m), (key, used)
 
 
 def test_every_agent_config_and_every_suite_is_evaluated():

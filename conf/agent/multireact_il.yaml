@@ -1,0 +1,17 @@
+# MultiReAct with its own models and the imitation-learning actor (paper Table 1, "MultiReAct (IL)"):
+# the learned captioner and reward as in multireact_cap, and the CLIPort-style pick / place network
+# (models/actor, stage train_actor) acting on each captioned sub-instruction, one robot action per
+# attempt. The offline planner gives each sub-goal 1 + retries attempts.
+name: multireact_il
+_target_: pipelines.agents.multireact.MultiReActAgent
+actor:
+  kind: il
+  model: models/actor
+captioner: {kind: learned, model: models/captioner}
+reward: {kind: learned, model: models/reward}
+demo:
+  seed_offset: 60000
+  test_seed_start: ${eval.seed_start}
+llm: ${llm}
+retries: 4                        # attempts per sub-goal = 1 + retries
+max_steps: 60                     # the planner's step budget per episode (the task horizon also ends it)
