@@ -363,12 +363,15 @@ gcmp:
     - pointer_k
     - aux
     - box_readout
-  simple:
+  base:
     enabled: true
     kinds:
     - name
+    - attribute
+    - spatial
+    - knowledge
     train:
-      max_steps: 1200
+      max_steps: 1800
       max_minutes: 30.0
       batch_size: 32
       lr: 0.0015
@@ -394,7 +397,7 @@ gcmp:
     lora_lr_scale: 1.0
     modules_lr_scale: 0.5
     train:
-      max_steps: 1000
+      max_steps: 600
       max_minutes: 25.0
       batch_size: 32
       lr: 0.002

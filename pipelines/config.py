@@ -154,12 +154,25 @@ def parse_cli(argv: Sequence[str]) -> DictConfig:
 
 
 def stage_main(run: Callable[[DictConfig], dict], argv: Sequence[str] | None = None,
-               headline: Callable[[DictConfig, dict], Any] | None = None) -> int:
+               headline: Callable[[DictConfig, dict], Any] | None = None,
+               omp_wait_policy: str | None = None) -> int:
     """Shared entry point: parse, run, write the stage's headline file (``headline(cfg, metrics)`` ->
     :class:`pipelines.headline.Headline`, the small JSON dvc.yaml declares under ``metrics:``), print it;
-    errors exit 2 with the reason."""
-    import logging
+    errors exit 2 with the reason.
 
+    ``omp_wait_policy``: the OpenMP wait policy for this process, set before torch loads unless the caller
+    chose one (``OMP_WAIT_POLICY`` in the environment wins). The training stages ask for ``ACTIVE``: they
+    run alone under ``dvc repro``, and spinning threads trained 1.6x faster on 2 cores (README, "Measured");
+    everything else keeps :mod:`pipelines.models`' passive default, safe beside other processes."""
+    import logging
+    import os
+
+    if omp_wait_policy and "OMP_WAIT_POLICY" not in os.environ:
+        if "torch" in sys.modules:  # libgomp read the policy when torch loaded: too late to change it
+            logging.getLogger(__name__).warning("torch is already loaded: OMP_WAIT_POLICY=%s not applied",
+                                                omp_wait_policy)
+        else:
+            os.environ["OMP_WAIT_POLICY"] = omp_wait_policy
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     for noisy in ("OpenGL", "matplotlib", "urllib3", "httpx", "filelock"):
         logging.getLogger(noisy).setLevel(logging.WARNING)

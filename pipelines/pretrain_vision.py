@@ -276,7 +276,7 @@ def headline(cfg: DictConfig, metrics: dict):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return stage_main(run, argv, headline=headline)
+    return stage_main(run, argv, headline=headline, omp_wait_policy="ACTIVE")
 
 
 if __name__ == "__main__":

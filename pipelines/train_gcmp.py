@@ -1,11 +1,12 @@
 """Stage `train_gcmp`: train RoboMP²'s perceptor (GCMP) on the refexp triplets and evaluate it (Table 7).
 
 Recipe (default profile, the paper's in miniature): the vision tower comes from
-``pretrain_vision`` (models/vision/) and stays frozen; phase ``simple`` trains the projector, the
+``pretrain_vision`` (models/vision/) and stays frozen; phase ``base`` trains the projector, the
 pointer heads and the whole small T5 (built from config, word embeddings initialised from
-all-MiniLM-L6-v2's) on the by-name references only; phase ``adapt`` wraps the T5 with LoRA (r = 8
-on the attention's q and v) and trains the LoRA weights plus the projector and heads on all four
-kinds (name, attribute, spatial, knowledge). The ``paper`` profile (conf/experiment/paper.yaml)
+all-MiniLM-L6-v2's) on all four kinds of reference (name, attribute, spatial, knowledge: a by-name
+only base phase left the T5 unable to read relations, which a LoRA phase could not teach it, issue 9);
+phase ``adapt`` wraps the T5 with LoRA (r = 8 on the attention's q and v) and trains the LoRA weights
+plus the projector and heads on all four kinds, a short adaptation. The ``paper`` profile (conf/experiment/paper.yaml)
 loads the published tower and flan-t5 by hub id or path, keeps them frozen and runs the
 ``adapt`` phase alone with the paper's hyper-parameters.
 
@@ -25,7 +26,7 @@ Outputs (``gcmp.out_dir``, models/gcmp/): ``config.json``, ``tokenizer/``, ``mod
 
 Commands:
     python -m pipelines.train_gcmp
-    python -m pipelines.train_gcmp gcmp.simple.train.max_steps=20 gcmp.adapt.train.max_steps=20 gcmp.out_dir=/tmp/g
+    python -m pipelines.train_gcmp gcmp.base.train.max_steps=20 gcmp.adapt.train.max_steps=20 gcmp.out_dir=/tmp/g
     python -m pipelines.train_gcmp --params params.yaml
     accelerate launch --multi_gpu --num_processes 2 -m pipelines.train_gcmp gcmp.threads=1
     (CPU-only: ``--multi_gpu`` starts 2 gloo processes via torchrun; ``--cpu --num_processes 2`` needs MPI)
@@ -423,7 +424,7 @@ def headline(ev: dict[str, Any]) -> dict[str, float]:
 
 # ------------------------------------------------------------------------------ the stage
 def run(cfg: DictConfig) -> dict[str, Any]:
-    """Train (phases simple + adapt, or adapt alone), evaluate, save; returns the metrics."""
+    """Train (phases base + adapt, or adapt alone), evaluate, save; returns the metrics."""
     import torch
 
     from pipelines.datasets.scenes import staged_output, write_json
@@ -450,11 +451,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     phases: dict[str, Any] = {}
     offset = 0
     trainer = None
-    if gc.simple.enabled:
-        trainer, res = _phase(cfg, "simple", model, train, train_cells, val, val_cells, offset)
+    if gc.base.enabled:
+        trainer, res = _phase(cfg, "base", model, train, train_cells, val, val_cells, offset)
         model = trainer.unwrapped
         curve.extend(res.curve)
-        phases["simple"] = {**res.summary(trainer.config, trainer.world), **trainable_summary(model)}
+        phases["base"] = {**res.summary(trainer.config, trainer.world), **trainable_summary(model)}
         offset = res.step
     lc = gc.lora
     model = apply_lora(model, int(lc.r), int(lc.alpha), float(lc.dropout), list(lc.target_modules),
@@ -486,7 +487,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     curve.save(_abs(str(gc.curve) + ".csv"), _abs(str(gc.curve) + ".json"))
     curve.save_split(_abs(str(gc.curve)))
     curve.plot(_abs(gc.figure),
-               "GCMP: training loss and val mAP@0.5 (phase simple: by-name refs; adapt: LoRA, all kinds)")
+               "GCMP: training loss and val mAP@0.5 (phase base: all kinds, full; adapt: LoRA, all kinds)")
     return metrics
 
 
@@ -502,7 +503,7 @@ def dvc_headline(cfg: DictConfig, metrics: dict):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return stage_main(run, argv, headline=dvc_headline)
+    return stage_main(run, argv, headline=dvc_headline, omp_wait_policy="ACTIVE")
 
 
 if __name__ == "__main__":

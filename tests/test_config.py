@@ -90,7 +90,7 @@ def test_model_configs_of_every_experiment_validate(experiment):
     assert gm.answer_format == ("text" if experiment == "paper" else "location")
     assert train_captioner.model_config(cfg).frames == 6
     assert train_reward.model_config(cfg).image_size == (128, 256)
-    phases = [cfg.pretrain_vision.train, cfg.gcmp.simple.train, cfg.gcmp.adapt.train, cfg.captioner.train,
+    phases = [cfg.pretrain_vision.train, cfg.gcmp.base.train, cfg.gcmp.adapt.train, cfg.captioner.train,
               cfg.captioner.lora.train, cfg.reward.train, cfg.reward.lora.train]
     built = [TrainConfig.from_dict(OmegaConf.to_container(tc, resolve=True)) for tc in phases
              if tc.max_steps != 0]  # max_steps 0 skips a phase (the paper profile's base phases)
@@ -108,3 +108,26 @@ def test_params_group_option_keeps_its_overrides(tmp_path: Path):
     assert list(same.suite.heldout_textures) == ["granite"]
     other = load_params(p, ["suite=ravens"])
     assert other.suite.name == "ravens" and "splits" in other.suite
+
+
+def test_training_stages_ask_for_the_active_openmp_policy_before_torch_loads():
+    """stage_main(..., omp_wait_policy="ACTIVE") sets the policy in a fresh process (torch not loaded yet),
+    pipelines.models' passive default does not override it, and a policy the user set wins."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import os, sys; from pipelines.config import stage_main\n"
+            "def run(cfg):\n"
+            "    import pipelines.models, torch\n"
+            "    print('POLICY', os.environ.get('OMP_WAIT_POLICY'))\n"
+            "    return {}\n"
+            "sys.exit(stage_main(run, [], omp_wait_policy='ACTIVE'))\n")
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=ROOT)
+    assert "POLICY ACTIVE" in out.stdout, out.stderr[-1500:]
+    out = subprocess.run([sys.executable, "-c", code], env={**env, "OMP_WAIT_POLICY": "PASSIVE"},
+                         capture_output=True, text=True, cwd=ROOT)
+    assert "POLICY PASSIVE" in out.stdout, out.stderr[-1500:]
+    for stage in ("pretrain_vision", "train_gcmp", "train_actor"):
+        assert 'omp_wait_policy="ACTIVE"' in (ROOT / "pipelines" / f"{stage}.py").read_text(), stage

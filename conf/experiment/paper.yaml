@@ -32,7 +32,7 @@ gcmp:
     answer_format: text              # the published "[x1, y1, x2, y2]" answers
     tag_heads: []                    # our tower's dense heads do not exist on a published tower
     lm: {}
-  simple:
+  base:
     enabled: false                   # the published LM is not retrained: LoRA adaptation only
   adapt:
     lora_lr_scale: 1.0               # LoRA at 1e-4

@@ -20,7 +20,7 @@ demos:
 pretrain_vision:
   train: {max_steps: 10, eval_every: 5, checkpoint_every: 5}
 gcmp:
-  simple:
+  base:
     train: {max_steps: 10, eval_every: 5, checkpoint_every: 5}
   adapt:
     train: {max_steps: 10, eval_every: 5, checkpoint_every: 5}

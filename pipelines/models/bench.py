@@ -109,7 +109,7 @@ def bench_gcmp(steps: int = 5, queries: int = 20) -> dict[str, Any]:
     out: dict[str, Any] = {"trained_weights": trained}
     with torch.no_grad():
         cells = model.encode_image(torch.rand(1, 3, *model.config.image_size))
-    for phase in ("simple", "adapt"):
+    for phase in ("base", "adapt"):
         if phase == "adapt":
             lc = cfg.gcmp.lora
             apply_lora(model, int(lc.r), int(lc.alpha), float(lc.dropout), list(lc.target_modules),

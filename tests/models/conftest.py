@@ -45,7 +45,7 @@ def tiny_cfg(tmp: Path, overrides: list[str] = ()):
     g.model.vision_source = f"{tmp}/vision"
     g.model.lm.update({"d_model": 32, "d_kv": 8, "d_ff": 64, "num_layers": 1, "num_decoder_layers": 1,
                        "num_heads": 2})
-    for phase in ("simple", "adapt"):
+    for phase in ("base", "adapt"):
         g[phase].train.update({"max_steps": 3, "batch_size": 4, "eval_every": 0, "checkpoint_every": 2,
                                "progress": False, "threads": 1})
     g.eval.update({"limit": 6, "val_queries": 8, "latency_queries": 3, "batch_size": 8})

@@ -204,7 +204,7 @@ def test_train_gcmp_stage_few_steps_on_rendered_scenes(tiny_vision):
     files = {p.name for p in out.iterdir()}
     assert {"config.json", "model.safetensors", "adapter", "tokenizer", "metrics.json"} <= files
     saved = json.loads((out / "metrics.json").read_text())
-    assert saved["phases"]["simple"]["steps"] == 3 and saved["phases"]["adapt"]["steps"] == 3
+    assert saved["phases"]["base"]["steps"] == 3 and saved["phases"]["adapt"]["steps"] == 3
     t7 = saved["table7"]
     assert set(t7) == {"gcmp", "classical", "ground_truth"}
     for row in t7.values():
@@ -221,7 +221,7 @@ def test_train_gcmp_stage_few_steps_on_rendered_scenes(tiny_vision):
     assert all(len(d.box) == 4 and 0 <= d.score <= 1 for d in dets)
     # a second run resumes the finished phases instead of training again
     again = train_gcmp.run(cfg)
-    assert again["phases"]["simple"]["stopped_by"] == "finished"
+    assert again["phases"]["base"]["stopped_by"] == "finished"
 
 
 def test_published_style_vision_tower_by_local_path(tmp_path):
