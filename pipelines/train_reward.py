@@ -35,6 +35,7 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Sequence
@@ -70,39 +71,99 @@ def model_config(cfg: DictConfig, episodes: Sequence = ()):
         raise ValueError(f"reward.model: {exc} (valid keys: {sorted(RewardConfig.__dataclass_fields__)})") from exc
 
 
-def judge_examples(model, cache, name: str, examples: Sequence, batch_size: int) -> np.ndarray:
-    """The reward's decision (positive >= negative) for every example of one set."""
+def _inputs(model, cache, name: str, examples: Sequence):
+    """The vision side's inputs of examples of one set: (B, ...) current frames, or (B, 2, ...) (start, now)."""
     import torch
 
+    now = torch.stack([cache.get(name, ex.episode, ex.frame) for ex in examples])
+    if model.config.frames > 1:
+        start = torch.stack([cache.get(name, ex.episode, ex.start) for ex in examples])
+        now = torch.stack([start, now], 1)
+    if not model.caches_features:
+        now = model.pixel_values(now)
+    return now
+
+
+def _texts(model, examples: Sequence) -> tuple[list[str], list[str], list[str]]:
+    """(positives, negatives, sentences): from the sentences (``condition: sentence``) or the labels' pairs."""
+    sentences = [ex.text for ex in examples]
+    if model.config.condition == "sentence":
+        pos, neg = model.assertions(sentences)
+        return pos, neg, sentences
+    return [ex.positive for ex in examples], [ex.negative for ex in examples], sentences
+
+
+def judge_examples(model, cache, name: str, examples: Sequence, batch_size: int) -> np.ndarray:
+    """The reward's decision (positive >= negative) for every example of one set."""
     out = []
     for s in range(0, len(examples), batch_size):
         part = examples[s:s + batch_size]
-        pv = torch.stack([cache.get(name, ex.episode, ex.frame) for ex in part])
-        if not model.caches_features:
-            pv = model.pixel_values(pv)
-        out.append(model.judge(pv, [ex.positive for ex in part], [ex.negative for ex in part], features=True))
+        pos, neg, sentences = _texts(model, part)
+        out.append(model.judge(_inputs(model, cache, name, part), pos, neg, features=True, sentences=sentences))
     return np.concatenate(out) if out else np.zeros(0, dtype=bool)
 
 
 def agreement(model, cache, name: str, episodes: list, examples: Sequence, batch_size: int) -> dict[str, Any]:
-    """Agreement with the ground truth: overall, before / after, per sub-goal kind and per task."""
+    """Agreement with the ground truth on the direct pairs (the frame before and after each sub-goal):
+    overall, before / after, per sub-goal kind and per task; ``other_agreement`` on the "other" pairs
+    (another sub-goal's change judged against this one's sentence) and ``all_agreement`` on both."""
     if not examples:
         return {"pairs": 0}
     said = judge_examples(model, cache, name, examples, batch_size)
     truth = np.array([ex.holds for ex in examples])
     ok = said == truth
+    direct = np.array([ex.direct for ex in examples])
+    other = np.array([ex.pair == "other" for ex in examples])
 
     def rate(mask) -> float | None:
         return round(float(ok[mask].mean()), 4) if mask.any() else None
 
     kinds = np.array([episodes[ex.episode].sub_instructions[ex.subgoal].get("kind", "?") for ex in examples])
     tasks = np.array([episodes[ex.episode].task for ex in examples])
-    return {"pairs": int(len(ok)), "agreement": rate(np.ones_like(ok)), "after_agreement": rate(truth),
-            "before_agreement": rate(~truth), "said_holds_rate": round(float(said.mean()), 4),
-            "per_kind": {k: {"pairs": int((kinds == k).sum()), "agreement": rate(kinds == k)}
-                         for k in sorted(set(kinds))},
-            "per_task": {t: {"pairs": int((tasks == t).sum()), "agreement": rate(tasks == t)}
-                         for t in sorted(set(tasks))}}
+    return {"pairs": int(direct.sum()), "agreement": rate(direct), "after_agreement": rate(direct & truth),
+            "before_agreement": rate(direct & ~truth), "said_holds_rate": round(float(said[direct].mean()), 4),
+            "other_pairs": int(other.sum()), "other_agreement": rate(other), "all_agreement": rate(direct | other),
+            "per_kind": {k: {"pairs": int((direct & (kinds == k)).sum()), "agreement": rate(direct & (kinds == k)),
+                             "other_agreement": rate(other & (kinds == k))} for k in sorted(set(kinds))},
+            "per_task": {t: {"pairs": int((direct & (tasks == t)).sum()), "agreement": rate(direct & (tasks == t)),
+                             "other_agreement": rate(other & (tasks == t))} for t in sorted(set(tasks))}}
+
+
+def load_sets(rc: DictConfig) -> tuple[dict[str, list], dict[str, str]]:
+    """Episodes per set: ``train`` (every suite's), then per suite ``val`` / ``test_id`` (the last
+    ``val_per_task`` / ``test_per_task`` episodes of each task, by seed) and the held-out levels
+    (``test_L2`` ...); the primary suite's sets keep their plain names, another suite's are prefixed
+    (``ravens/test_id``). Returns (sets, the suite of each set)."""
+    from pipelines.models.demo_clips import load_demo_episodes, split_by_task
+
+    sources = {str(rc.get("suite", "vima")): {"demos_dir": rc.demos_dir, "heldout_dir": rc.get("heldout_dir"),
+                                              "repo_id": rc.repo_id}}
+    for name, spec in (rc.get("more_suites") or {}).items():
+        if spec:
+            sources[str(name)] = dict(spec)
+    sets: dict[str, list] = {"train": []}
+    suite_of: dict[str, str] = {}
+    for k, (suite, spec) in enumerate(sources.items()):
+        prefix = "" if k == 0 else f"{suite}/"
+        root = _abs(spec["demos_dir"])
+        if k and not (root / "meta" / "info.json").exists():
+            log.warning("reward: %s does not exist: suite %s is skipped (run its demos stage)", root, suite)
+            continue
+        eps = load_demo_episodes(root, rc.camera, None, spec["repo_id"], keep="boundaries")
+        train, test = split_by_task(eps, int(rc.test_per_task))
+        train, val = split_by_task(train, int(rc.get("val_per_task", 0)))
+        sets["train"] += train
+        for split, part in (("val", val), ("test_id", test)):
+            sets[prefix + split], suite_of[prefix + split] = part, suite
+        held = _abs(spec["heldout_dir"]) if spec.get("heldout_dir") else None
+        if held is not None and (held / "meta" / "info.json").exists():
+            for ep in load_demo_episodes(held, rc.camera, None, spec["repo_id"], keep="boundaries"):
+                sets.setdefault(f"{prefix}test_{ep.level}", []).append(ep)
+                suite_of[f"{prefix}test_{ep.level}"] = suite
+        elif held is not None:
+            log.warning("reward: %s does not exist: no out-of-distribution evaluation of %s (run the demos_heldout "
+                        "stage)", held, suite)
+    return sets, suite_of
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
@@ -114,12 +175,10 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     from pipelines.models.demo_clips import (
         FrameCache,
         code_hash,
-        load_demo_episodes,
         renamable_classes,
         reward_examples,
         schedule_fields,
         sidecar_hash,
-        split_by_task,
     )
     from pipelines.models.reward import RewardModel, apply_lora, build_tokenizer
     from pipelines.models.training import (
@@ -147,17 +206,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     # -- data
     t0 = time.perf_counter()
     demos = _abs(rc.demos_dir)
-    episodes = load_demo_episodes(demos, rc.camera, None, rc.repo_id, keep="boundaries")
-    train_eps, test_eps = split_by_task(episodes, int(rc.test_per_task))
-    sets: dict[str, list] = {"train": train_eps, "test_id": test_eps}
-    held = _abs(rc.heldout_dir) if rc.get("heldout_dir") else None
-    if held is not None and (held / "meta" / "info.json").exists():
-        for ep in load_demo_episodes(held, rc.camera, None, rc.repo_id, keep="boundaries"):
-            sets.setdefault(f"test_{ep.level}", []).append(ep)
-    elif held is not None:
-        log.warning("reward: %s does not exist: no out-of-distribution evaluation (run the demos_heldout stage)", held)
-    train_ex = reward_examples(train_eps, extended=bool(rc.extended))
-    evals = {name: reward_examples(eps) for name, eps in sets.items() if name != "train"}
+    sets, suite_of = load_sets(rc)
+    train_eps = sets["train"]
+    others = bool(rc.get("other_pairs", True))
+    train_ex = reward_examples(train_eps, extended=bool(rc.extended), others=others)
+    evals = {name: reward_examples(eps, others=True) for name, eps in sets.items() if name != "train"}
     log.info("reward: %s episodes, %d training pairs, eval pairs %s, loaded in %.1f s",
              {k: len(v) for k, v in sets.items()}, len(train_ex), {k: len(v) for k, v in evals.items()},
              time.perf_counter() - t0)
@@ -165,6 +218,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     # -- model
     mcfg = model_config(cfg, train_eps)  # object tags named from the training episodes
     corpus = sorted({t for ep in train_eps for s in ep.sub_instructions for t in (s["positive"], s["negative"])})
+    if mcfg.condition == "sentence":
+        texts = sorted({s["text"] for ep in train_eps for s in ep.sub_instructions})
+        corpus = texts + [mcfg.positive_template.format("") + " " + mcfg.negative_template.format("")]
     tok = build_tokenizer(mcfg, corpus + [t for names in mcfg.tags.values() for t in names])
     torch.manual_seed(int(cfg.seed))
     model = RewardModel(mcfg, tok, root=ROOT)
@@ -174,46 +230,54 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     rename_p = float(rc.get("rename_objects", 0.0))
     renamers = {h: Renamer(mcfg.tags[h], renamable_classes(_abs(mcfg.vision_source), h, train_eps))
                 for h in mcfg.tags} if rename_p > 0 else {}
+    present = [{str(o.get("description")) for o in ep.objects} for ep in train_eps]
     eval_n = rc.get("eval_pairs")
-    eval_id = evals.get("test_id", [])[: int(eval_n)] if eval_n else evals.get("test_id", [])
+    curve_sets = [n for n in sets if n.endswith("val")] or [n for n in sets if n.endswith("test_id")]
 
     def make_batch_fn(config: TrainConfig):
         def batch_fn(step: int, rank: int, world: int):
             idx = EpochSampler(len(train_ex), config.batch_size, config.seed).indices(step, rank, world)
             exs = [train_ex[i] for i in idx]
-            pv = torch.stack([cache.get("train", ex.episode, ex.frame) for ex in exs])
-            if not model.caches_features:
-                pv = model.pixel_values(pv)
-            pos, neg, holds = [ex.positive for ex in exs], [ex.negative for ex in exs], [ex.holds for ex in exs]
-            # foreign assertions: a sub-goal of another episode does not hold here (its objects are not there)
+            # foreign sentences: a sub-goal of another episode whose object is not in this scene cannot hold
             rng = np.random.default_rng([config.seed, step, rank, 11])
             for j in np.nonzero(rng.random(len(exs)) < foreign)[0]:
                 other = train_ex[int(rng.integers(len(train_ex)))]
-                if other.episode != exs[j].episode:
-                    pos[j], neg[j], holds[j] = other.positive, other.negative, False
+                moved = (train_eps[other.episode].sub_instructions[other.subgoal].get("objects") or [None])[0]
+                if other.episode != exs[j].episode and moved not in present[exs[j].episode]:
+                    exs[j] = dataclasses.replace(exs[j], positive=other.positive, negative=other.negative,
+                                                 text=other.text, holds=False)
+            pos, neg, sentences = _texts(model, exs)
             batch: dict[str, Any] = {}
             if renamers and rng.random() < rename_p:  # counterfactual object names (assertions and tags alike)
                 batch["renaming"] = {}
                 for head, r in renamers.items():
                     perm = r.permutation(rng)
-                    pos, neg = [r.apply(t, perm)[0] for t in pos], [r.apply(t, perm)[0] for t in neg]
+                    pos, neg, sentences = ([r.apply(t, perm)[0] for t in texts] for texts in (pos, neg, sentences))
                     batch["renaming"][head] = r.apply("", perm)[1]
-            return {**batch, "pixel_values": pv, "positive": pos, "negative": neg, "holds": torch.tensor(holds)}
+            return {**batch, "pixel_values": _inputs(model, cache, "train", exs), "positive": pos, "negative": neg,
+                    "sentence": sentences, "holds": torch.tensor([ex.holds for ex in exs])}
         return batch_fn
 
-    def eval_fn(m, step):
-        if not eval_id:
-            return {}
-        res = agreement(m, cache, "test_id", test_eps, eval_id, int(rc.eval_batch_size))
-        return {"test_id_agreement": res.get("agreement") or 0.0}
+    def eval_fn(m, step):  # curve points on the validation sets (tuning never looks at the test sets)
+        out = {}
+        for name in curve_sets:
+            exs = evals[name][: int(eval_n)] if eval_n else evals[name]
+            res = agreement(m, cache, name, sets[name], exs, int(rc.eval_batch_size))
+            if res.get("pairs"):
+                key = name.replace("/", "_")
+                out[f"{key}_agreement"] = res["agreement"] or 0.0
+                if res.get("other_agreement") is not None:
+                    out[f"{key}_other_agreement"] = res["other_agreement"]
+        return out
 
     def loss_fn(m, batch):
         return m.loss(batch)
 
     base_fp = {"model": mcfg.to_dict(), "seed": int(cfg.seed), "data": sidecar_hash(demos), "foreign": foreign,
-               "rename": rename_p,
+               "rename": rename_p, "others": others, "sets": {k: len(v) for k, v in sets.items()},
+               "more_suites": OmegaConf.to_container(rc.get("more_suites") or {}, resolve=True),
                "code": code_hash(*code_modules()), "extended": bool(rc.extended),
-               "test_per_task": int(rc.test_per_task)}
+               "test_per_task": int(rc.test_per_task), "val_per_task": int(rc.get("val_per_task", 0))}
     ckpt = _abs(rc.checkpoint_dir)
     curve = LearningCurve()
     phases: dict[str, Any] = {}
@@ -265,49 +329,65 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         metrics[name] = agreement(model, cache, name, sets[name], exs, bs)
         metrics[name]["extended"] = agreement(model, cache, name, sets[name],
                                               reward_examples(sets[name], extended=True), bs).get("agreement")
-    metrics["latency_ms_per_pair"] = _latency(model, cache, evals.get("test_id", []))
+    metrics["per_suite"] = {}
+    for name, suite in suite_of.items():  # the same figures, grouped by suite (issue 11: vima and ravens)
+        if metrics.get(name, {}).get("pairs"):
+            metrics["per_suite"].setdefault(suite, {})[name.split("/")[-1]] = {
+                k: metrics[name][k] for k in ("pairs", "agreement", "after_agreement", "before_agreement",
+                                              "other_pairs", "other_agreement", "all_agreement")}
+    metrics["latency_ms_per_pair"] = _latency(model, evals.get("test_id", []))
     metrics["eval_seconds"] = round(time.perf_counter() - t1, 1)
     if metrics.get("test_id", {}).get("pairs"):
         metrics["test_id_agreement"] = metrics["test_id"]["agreement"]
+        metrics["test_id_other_agreement"] = metrics["test_id"]["other_agreement"]
         ood = [metrics[k]["agreement"] for k in metrics if k.startswith("test_L") and metrics[k].get("agreement")]
         if ood:
             metrics["test_ood_agreement"] = round(float(np.mean(ood)), 4)
         metrics["target_agreement"] = float(rc.target_agreement)
         metrics["target_reached"] = bool((metrics["test_id_agreement"] or 0) >= float(rc.target_agreement))
+    for name in suite_of:
+        if "/" in name and name.endswith("test_id") and metrics.get(name, {}).get("pairs"):
+            metrics[f"{name.split('/')[0]}_agreement"] = metrics[name]["agreement"]
     with staged_output(_abs(rc.out_dir)) as tmp:
         model.save_pretrained(tmp)
         write_json(tmp / "metrics.json", metrics)
         (tmp / "README.md").write_text(readme(rc, metrics))
     curve.save(_abs(str(rc.curve) + ".csv"), _abs(str(rc.curve) + ".json"))
     curve.save_split(_abs(str(rc.curve)))  # <curve>_train.csv / <curve>_eval.csv for dvc plots
-    curve.plot(_abs(rc.figure), "reward (CLIP-style dual encoder): loss and held-out agreement with ground truth",
-               metrics=["test_id_agreement", "pair_acc"])
+    curve.plot(_abs(rc.figure), "reward (CLIP-style dual encoder): loss and validation agreement with ground truth",
+               metrics=[f"{n.replace('/', '_')}_agreement" for n in curve_sets] + ["pair_acc"])
     log.info("reward: held-out agreement %s (ood %s)", metrics.get("test_id_agreement"),
              metrics.get("test_ood_agreement"))
     return metrics
 
 
-def _latency(model, cache, examples: Sequence, n: int = 20) -> float | None:
-    """Milliseconds per single-pair reward from the image (tower included)."""
+def _latency(model, examples: Sequence, n: int = 20) -> float | None:
+    """Milliseconds per single reward from the image(s) (tower included)."""
     import torch
 
     if not examples:
         return None
-    x = torch.rand(1, 3, *model.config.image_size)
-    ex = examples[0]
+    shape = (1, model.config.frames, 3, *model.config.image_size) if model.config.frames > 1 else \
+        (1, 3, *model.config.image_size)
+    x = torch.rand(*shape)
+    pos, neg, sentences = _texts(model, examples[:1])
     with torch.no_grad():
-        model.judge(x, [ex.positive], [ex.negative])
+        model.judge(x, pos, neg, sentences=sentences)
         t = time.perf_counter()
         for _ in range(n):
-            model.judge(x, [ex.positive], [ex.negative])
+            model.judge(x, pos, neg, sentences=sentences)
     return round((time.perf_counter() - t) / n * 1000, 2)
 
 
 def readme(rc: DictConfig, metrics: dict[str, Any]) -> str:
     """The README of the model folder: what it is, how to load it, its headline figures."""
-    rows = "\n".join(f"| {k} | {v['pairs']} | {v['agreement']:.3f} | {v['after_agreement']:.3f} | "
-                     f"{v['before_agreement']:.3f} |"
-                     for k, v in metrics.items() if k.startswith("test_") and isinstance(v, dict) and v.get("pairs"))
+    def f(v) -> str:
+        return "-" if v is None else f"{v:.3f}"
+
+    rows = "\n".join(f"| {k} | {v['pairs']} | {f(v['agreement'])} | {f(v['after_agreement'])} | "
+                     f"{f(v['before_agreement'])} | {v.get('other_pairs', 0)} | {f(v.get('other_agreement'))} |"
+                     for k, v in metrics.items() if isinstance(v, dict) and v.get("pairs")
+                     and k.split("/")[-1].startswith(("test_", "val")))
     return f"""# {rc.out_dir}: MultiReAct reward (CLIP-style dual encoder)
 
 Written by `python -m pipelines.train_reward` (stage `train_reward`), profile `{metrics['profile']}`, from
@@ -316,15 +396,19 @@ pairs, {metrics['train']['minutes']} training minutes. Files: `config.json`, `to
 (every non-LoRA weight, the frozen tower's included), `adapter/` when LoRA is on, `metrics.json`.
 
 ```python
-from pipelines.models.reward import subgoal_reward
-r = subgoal_reward(image, positive, negative, n_subgoals, model="{rc.out_dir}")   # 1/N or 0
+from pipelines.models.reward import sentence_reward
+r = sentence_reward(start_frame, frame, "put the red block into the blue bowl", n_subgoals,
+                    model="{rc.out_dir}")   # 1/N or 0
 ```
 
 Agreement of the reward's decision (positive >= negative) with the ground truth on the frame before and
-the frame after each held-out sub-goal:
+the frame after each held-out sub-goal, both judged from the frame where the sub-goal started ("agreement");
+"other": the change of an earlier sub-goal judged against a later one's sentence (it must not hold yet).
+Sets: `val` / `test_id` (held-out episodes of the training tasks), `test_L2` / `test_L3` (other levels),
+prefixed by the suite for suites other than the first (`ravens/test_id`).
 
-| set | pairs | agreement | after (holds) | before (does not) |
-|---|---|---|---|---|
+| set | pairs | agreement | after (holds) | before (does not) | other pairs | other agreement |
+|---|---|---|---|---|---|---|
 {rows}
 
 Target (issue 5): agreement >= {rc.target_agreement} (reached: {metrics.get('target_reached')}).

@@ -99,6 +99,48 @@ def test_a_failed_sub_goal_is_retried(gt_agent):
     assert res.outcome == "success"
 
 
+class RecordsStart:
+    """The ground-truth reward, also recording the start frame the loop passes and the frame now."""
+
+    reads_start = True
+
+    def __init__(self):
+        from pipelines.agents.multireact_tools import GroundTruthReward
+
+        self.gt, self.seen = GroundTruthReward(), []
+
+    def describe(self) -> str:
+        return "records start frames"
+
+    def __call__(self, env, k, captions, start=None):
+        self.seen.append((k, start, env.world.render("top")))
+        return self.gt(env, k, captions)
+
+
+def test_the_loop_passes_the_frame_where_the_sub_goal_started(gt_agent):
+    """The learned reward compares the frame before the sub-goal's first act with the frame now; a
+    retry keeps the first start frame (the sub-goal's state before any attempt)."""
+    import numpy as np
+
+    env, obs, info = episode("put_block_in_bowl", two_block_seed())
+    real_actor, real_reward = gt_agent.actor, gt_agent.reward
+    gt_agent.actor, gt_agent.reward = FailsOnce(real_actor), RecordsStart()
+    try:
+        first = env.world.render("top")
+        res = gt_agent.run_episode(env, obs, info)
+        seen = gt_agent.reward.seen
+    finally:
+        gt_agent.actor, gt_agent.reward = real_actor, real_reward
+        env.close()
+    assert res.outcome == "success" and [k for k, _, _ in seen[:2]] == [0, 0]
+    (_, s0, now0), (_, s1, now1) = seen[:2]
+    assert np.array_equal(s0, first) and np.array_equal(now0, first)   # the failed act moved nothing
+    assert np.array_equal(s1, first) and not np.array_equal(now1, first)  # the retry: same start, block moved
+    if len(seen) > 2:  # the next sub-goal starts where the first one ended (the scene may settle a little)
+        diff = lambda a, b: float(np.abs(a.astype(float) - b).mean())  # noqa: E731
+        assert seen[2][0] == 1 and diff(seen[2][1], now1) < diff(seen[2][1], first)
+
+
 def test_the_step_budget_ends_the_episode():
     agent = MultiReActAgent(**kwargs("multireact_cap_gt", "agent.max_steps=3"))
     env, obs, info = episode("towers_of_hanoi", 100000)

@@ -53,6 +53,8 @@ reward:
     vision_source: clip
     tokenizer: openai/clip-vit-base-patch32
     max_text_tokens: 77
+    fuse_text: false                 # CLIP's own towers: late fusion of (start, now) embeddings, no cross-reading
+    change_cells: 0
   train: {max_steps: 0}
   lora:
     enabled: true

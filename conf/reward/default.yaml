@@ -11,6 +11,9 @@
 demos_dir: ${demos.out_dir}/lerobot     # input: the demos stage's LeRobot dataset (train + held-out episodes)
 heldout_dir: data/demos_heldout/lerobot # input: demos at other levels (stage demos_heldout: L2, L3); skipped if absent
 repo_id: ${demos.repo_id}               # LeRobot repo id stored in both datasets
+suite: vima                             # the suite of demos_dir / heldout_dir (its sets keep plain names: test_id ...)
+more_suites:                            # further suites trained on together and evaluated apart ("ravens/test_id" ...)
+  ravens: {demos_dir: data/demos_ravens/lerobot, heldout_dir: null, repo_id: local/ravens_demos}
 camera: top                             # which camera's frames the reward reads (top | front)
 out_dir: models/reward                  # config.json, tokenizer/, model.safetensors, (adapter/), metrics.json (rewritten)
 headline: reports/metrics/reward.json        # two numbers dvc.yaml declares as metrics (detail: out_dir/metrics.json)
@@ -18,8 +21,11 @@ checkpoint_dir: .checkpoints/reward     # base/ (and lora/) periodic checkpoints
 curve: reports/curves/reward_learning_curve     # learning curve as <curve>.csv and <curve>.json
 figure: reports/figures/reward_learning_curve.png
 test_per_task: 4                        # last N episodes (by seed) of every task held out (same split as the captioner)
-extended: true                          # also train on later / earlier boundaries whose truth follows from the labels
-foreign_negatives: 0.25                 # share of training frames paired with another episode's assertion (holds: no)
+val_per_task: 2                         # the N episodes before those: validation (curve points, tuning), not trained on
+extended: true                          # also train on later boundaries (the sub-goal still holds) from the labels
+other_pairs: true                       # also train on earlier sub-goals' changes judged against a later sentence (no)
+foreign_negatives: 0.25                 # share of training pairs given another episode's sentence whose object is
+                                        # not in the scene (holds: no)
 rename_objects: 0.5                     # share of training batches whose texture / (non-base) shape names are permuted
                                         # in assertions and tags alike (counterfactual names: copy the tags)
 tag_heads: [texture, shape]             # object tags: the tower's texture / shape class names of each token, as the
@@ -51,6 +57,12 @@ model:                                  # pipelines.models.reward.RewardConfig
   max_text_tokens: 32                   # assertions are truncated to this many tokens
   pair_weight: 1.0                      # weight of the positive-vs-negative cross-entropy (the reward's decision)
   contrastive_weight: 0.5               # weight of the in-batch image-text contrastive loss
+  frames: 2                             # (frame where the sub-goal started, current frame) | 1: the current frame only
+  change_cells: 16                      # frames 2: tokens at the blocks whose features changed most between the two
+  condition: sentence                   # sentence: score the sub-instruction itself (any caption) | assertions
+  positive_template: "{}"               # the positive assertion made from a sentence
+  negative_template: "not {}"           # ... and the negative
+  fuse_text: true                       # the pooler also attends over the sentence's token states
 train:                                  # pipelines.models.training.TrainConfig; max_steps 0 skips the full training
   max_steps: 2000                       # optimizer steps at most (~0.2 s each here with 1 thread: the minutes bind)
   max_minutes: 5.0                      # wall-clock budget; the lr decay follows whichever budget is nearer its end

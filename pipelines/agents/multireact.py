@@ -115,6 +115,8 @@ class MultiReActAgent:
         try:
             self.actor.begin(env, obs, info)
             ctx = LoopContext(env.episode.prompt, self.tools)
+            self._starts: dict[str, Any] = {}  # sub-instruction -> top frame where its latest sub-goal started
+            self._open: str | None = None      # the sub-instruction being attempted (not yet rewarded as done)
             stopped, phash = "", ""
             for t in range(self.max_steps):
                 t0, s0 = time.perf_counter(), clock.total
@@ -125,6 +127,7 @@ class MultiReActAgent:
                 elif d.tool == "video_captioning":
                     obs_text, sim_extra = self._caption(env, ctx)
                 elif d.tool == "act":
+                    self._note_start(env, ctx, d.arg)
                     out = self.actor.act(d.arg)
                     obs_text, phash = out.observation, out.program_hash or phash
                 elif d.tool == "get_reward":
@@ -161,9 +164,26 @@ class MultiReActAgent:
         ctx.captions = self.captioner(video, env)
         return " ".join(f"{k + 1}. {c}." for k, c in enumerate(ctx.captions)) or "no sub-instructions", sim
 
+    def _note_start(self, env: Any, ctx, sub_instruction: Any) -> None:
+        """Keep the frame where a sub-goal starts: before its first act; a retry (the same sentence
+        again, not yet rewarded as done) keeps the first one. The learned reward compares it with the
+        frame after. The same sentence after a reward that said "holds" is a new sub-goal (two blocks
+        described alike)."""
+        if self.reward is None or not getattr(self.reward, "reads_start", False):
+            return
+        key = str(sub_instruction)
+        if key != self._open or key not in self._starts:
+            self._starts[key] = env.world.render("top")
+        self._open = key
+
     def _reward(self, env: Any, ctx, k: Any) -> tuple[str, float | None]:
         caps = ctx.captions or []
         if not isinstance(k, int) or not 1 <= k <= len(caps):
             return f"there is no sub-instruction {k!r} (1..{len(caps)})", None
-        r = float(self.reward(env, k - 1, caps))
+        if getattr(self.reward, "reads_start", False):
+            r = float(self.reward(env, k - 1, caps, start=getattr(self, "_starts", {}).get(caps[k - 1])))
+            if r > 0 and caps[k - 1] == getattr(self, "_open", None):
+                self._open = None  # done: acting on the same sentence again starts another sub-goal
+        else:
+            r = float(self.reward(env, k - 1, caps))
         return f"sub-instruction {k} {'holds' if r > 0 else 'does not hold'}", r

@@ -11,8 +11,8 @@ Each comes in a ground-truth kind (the loop's upper bound) and a learned kind (t
   :func:`pipelines.models.captioner.video_captioning` on the video;
 - rewards: :class:`GroundTruthReward` is the task's own check of sub-goal k
   (:meth:`pipelines.tasks.ravens.base.RavensTask.subgoal_reached`), valid for the ground-truth
-  captions (caption k is sub-goal k); :class:`LearnedReward` scores the top image against the
-  sub-goal's positive / negative assertions with :func:`pipelines.models.reward.subgoal_reward`.
+  captions (caption k is sub-goal k); :class:`LearnedReward` scores caption k itself on the top
+  frames where the sub-goal started and now with :func:`pipelines.models.reward.sentence_reward`.
   Both give r = 1/n when the sub-goal holds, else 0.
 
 Example:
@@ -159,28 +159,28 @@ class GroundTruthReward:
 
 
 class LearnedReward:
-    """MultiReAct's CLIP-style reward (``models/reward``): the top image against sub-goal k's assertions.
-
-    The assertions are the episode plan's for the sub-goal of the same text; a captioned sentence
-    that no sub-goal has cannot be scored yet (issue 11: assertions from a sentence).
+    """MultiReAct's CLIP-style reward (``models/reward``): is sub-instruction k done, judged from the top
+    frame where the sub-goal started (``start``: the loop keeps the frame it saw before acting) and the
+    top frame now (:func:`pipelines.models.reward.sentence_reward`). It reads the captioned sentence
+    itself, so any sentence can be scored: nothing of the episode's plan is looked up.
     """
+
+    reads_start = True
 
     def __init__(self, model: str = "models/reward"):
         self.model = _abs(model)
 
     def describe(self) -> str:
-        return f"learned ({self.model.name})"
+        return f"learned ({self.model.name}; start and current frame)"
 
-    def __call__(self, env: Any, k: int, captions: list[str]) -> float:
-        from pipelines.models.reward import subgoal_reward
+    def __call__(self, env: Any, k: int, captions: list[str], start: np.ndarray | None = None) -> float:
+        from pipelines.models.reward import sentence_reward
 
         if not self.model.exists():
             raise FileNotFoundError(f"reward model {self.model} not found (stage train_reward)")
-        goal = next((g for g in env.episode.subgoals if g["text"] == captions[k]), None)
-        if goal is None:
-            raise ValueError(f"no assertions for the sub-instruction {captions[k]!r}")
-        return float(subgoal_reward(env.world.render("top"), goal["positive"], goal["negative"], len(captions),
-                                    self.model))
+        if not 0 <= k < len(captions):
+            raise ValueError(f"the reward has no sub-instruction {k} (captions 0..{len(captions) - 1})")
+        return float(sentence_reward(start, env.world.render("top"), captions[k], len(captions), self.model))
 
 
 REWARDS = {"ground_truth": GroundTruthReward, "learned": LearnedReward}

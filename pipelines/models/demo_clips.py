@@ -15,15 +15,16 @@ Examples built here:
   every contiguous run of sub-goals inside one (a clip from the boundary before sub-goal i to the
   boundary after sub-goal j, captioned with sub-instructions i..j renumbered) - the same video
   statistics, several times the examples;
-- :func:`reward_examples`: (boundary frame, positive, negative, holds) for every sub-goal and
-  every boundary at which its assertion's truth is known from the labels (see the function).
+- :func:`reward_examples`: (start frame, current frame, sub-goal sentence and assertions, holds)
+  for every sub-goal and every pair of boundaries at which its truth is known from the labels
+  (see the function).
 
 Example:
     >>> ep = DemoEpisode(index=0, task="t", level="L1", seed=1, length=30,
     ...                  sub_instructions=[{"text": "a", "positive": "p", "negative": "n", "start": 0, "end": 30,
     ...                                     "objects": ["x"]}], keyframes=[0, 29], frames={})
-    >>> ep.boundaries, [(e.frame, e.holds) for e in reward_examples([ep])]
-    ([0, 29], [(29, True), (0, False)])
+    >>> ep.boundaries, [(e.start, e.frame, e.holds) for e in reward_examples([ep])]
+    ([0, 29], [(0, 29, True), (0, 0, False)])
 """
 
 from __future__ import annotations
@@ -211,26 +212,34 @@ def caption_examples(episodes: Sequence[DemoEpisode], clips: bool = False) -> li
 @dataclass(frozen=True)
 class RewardExample:
     episode: int     # position of the episode in the list given to reward_examples
-    subgoal: int     # sub-goal index in the episode
-    frame: int       # frame index (a boundary frame)
+    subgoal: int     # sub-goal index in the episode (whose sentence and assertions are judged)
+    frame: int       # frame index (a boundary frame): the current frame
     positive: str
     negative: str
     holds: bool      # the positive assertion holds in the frame
     direct: bool     # the frame is the sub-goal's own before / after frame (the evaluation pairs)
+    start: int = 0   # frame where the judged change started (the sub-goal's start; "other": another's)
+    text: str = ""   # the sub-instruction sentence
+    pair: str = ""   # after | before (direct) | later | other (see reward_examples)
 
 
-def reward_examples(episodes: Sequence[DemoEpisode], extended: bool = False) -> list[RewardExample]:
-    """(frame, assertion pair, truth) at sub-goal boundaries, with the truth known from the labels.
+def reward_examples(episodes: Sequence[DemoEpisode], extended: bool = False,
+                    others: bool = False) -> list[RewardExample]:
+    """(start frame, current frame, sub-goal, truth) at sub-goal boundaries, with the truth known from the labels.
 
-    Direct pairs: the positive holds in the settled frame after sub-goal i (the simulator checked
-    it when labelling) and does not hold in the boundary frame before it - unless the episode
-    asserted the same positive earlier (``follow_motion`` repeating a move, two sweeps of
-    identically described blocks): those "before" frames are ambiguous and skipped.
+    Direct pairs (start = the boundary before sub-goal i): ``after`` - the positive holds in the
+    settled frame after sub-goal i (the simulator checked it when labelling); ``before`` - it does
+    not hold in the start frame itself, unless the episode asserted the same positive earlier
+    (``follow_motion`` repeating a move, two sweeps of identically described blocks): those are
+    ambiguous and skipped.
 
-    ``extended`` adds later and earlier boundaries: the positive keeps holding after sub-goal i
-    until a later sub-goal moves the same object; the negative holds at earlier boundaries back
-    to the last earlier sub-goal that moved the same object (before it, e.g. at reset for "put
-    ... back where it was", the truth is not known from the labels).
+    ``extended`` adds ``later`` pairs: the positive keeps holding after sub-goal i until a later
+    sub-goal moves the same object (start: still the boundary before i). ``others`` adds pairs
+    where something else happened: for every earlier sub-goal k back to the last one that moved
+    sub-goal i's object (included: it moved the object, but not to this goal), the change from the
+    boundary before k to the one after it, judged against sub-goal i's sentence, which does not
+    hold yet (not for repeated positives). They need the start frame to tell "it did not happen"
+    from "it happened before".
     """
     out: list[RewardExample] = []
     for e, ep in enumerate(episodes):
@@ -238,23 +247,23 @@ def reward_examples(episodes: Sequence[DemoEpisode], extended: bool = False) -> 
         b = ep.boundaries
         for i, s in enumerate(subs):
             obj = (s.get("objects") or [None])[0]
-            pos, neg = s["positive"], s["negative"]
-            out.append(RewardExample(e, i, b[i + 1], pos, neg, True, True))
+            pos, neg, text = s["positive"], s["negative"], s.get("text", "")
+            ex = lambda start, frame, holds, direct, pair: RewardExample(  # noqa: E731
+                e, i, frame, pos, neg, holds, direct, start, text, pair)
+            out.append(ex(b[i], b[i + 1], True, True, "after"))
             repeated = any(t["positive"] == pos for t in subs[:i])
             if not repeated:
-                out.append(RewardExample(e, i, b[i], pos, neg, False, True))
-            if not extended:
-                continue
-            for k in range(i + 1, len(subs)):          # after: until the object moves again
-                if (subs[k].get("objects") or [None])[0] == obj:
-                    break
-                out.append(RewardExample(e, i, b[k + 1], pos, neg, True, False))
-            if repeated:
-                continue
-            for k in range(i - 1, -1, -1):             # before: back to the object's previous move
-                if (subs[k].get("objects") or [None])[0] == obj:
-                    break
-                out.append(RewardExample(e, i, b[k], pos, neg, False, False))
+                out.append(ex(b[i], b[i], False, True, "before"))
+            if extended:
+                for k in range(i + 1, len(subs)):          # later: until the object moves again
+                    if (subs[k].get("objects") or [None])[0] == obj:
+                        break
+                    out.append(ex(b[i], b[k + 1], True, False, "later"))
+            if others and not repeated:
+                for k in range(i - 1, -1, -1):             # another sub-goal's change: not this one yet
+                    out.append(ex(b[k], b[k + 1], False, False, "other"))
+                    if (subs[k].get("objects") or [None])[0] == obj:
+                        break
     return out
 
 

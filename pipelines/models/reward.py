@@ -1,12 +1,22 @@
-"""MultiReAct's reward: a CLIP-style dual encoder that says whether a sub-goal holds in an image.
+"""MultiReAct's reward: a CLIP-style dual encoder that says whether a sub-goal holds, from two frames.
 
-For a sub-goal with a positive assertion ("the red block is in the blue bowl") and its negative
-("the red block is not in the blue bowl") the reward of an image is
+For a sub-goal with a positive assertion and its negative, the reward of the frames
+(where the sub-goal started, now) is
 
-    r_t = 1 / N   when score(image, positive) >= score(image, negative),   else 0
+    r_t = 1 / N   when score(frames, positive) >= score(frames, negative),   else 0
 
-(N = the number of sub-goals of the task; :func:`reward_rule`, :func:`subgoal_reward`), where
-score is CLIP's scaled cosine similarity of the image and text embeddings.
+(N = the number of sub-goals of the task; :func:`reward_rule`, :func:`sentence_reward`,
+:func:`subgoal_reward`), where score is CLIP's scaled cosine similarity of the image and text
+embeddings. Two frames, because what a sub-goal asks is often relative to the state before it
+("rotate the letter R 90 degrees", "put the block back where it was", "move the block to the top
+left" when it may have been there): one frame cannot show it (the one-frame model of the first
+round sat at chance on those kinds). The MultiReAct loop has both frames: it keeps the one it saw
+before acting (``frames: 1`` keeps the one-frame model).
+
+What is checked (``condition``): ``sentence`` (default) - the sub-instruction itself ("put the red
+block into the blue bowl"): the assertions are made from it by two templates (positive ``{}``,
+negative ``not {}``: :meth:`RewardModel.assertions`), so any captioned sentence can be scored,
+with no look-up of the episode's plan; ``assertions`` - given positive / negative pairs.
 
 Architecture: transformers' :class:`~transformers.CLIPModel`.
 
@@ -18,15 +28,20 @@ Architecture: transformers' :class:`~transformers.CLIPModel`.
   in place of CLIP's ViT (which cannot take our tower), :class:`TowerPooler`: the frozen
   pretrained tower (``models/vision``) gives 16 x 32 cell features, averaged over ``pool`` x
   ``pool`` blocks; the ``select_cells`` blocks most likely to show an object (the tower's own
-  foreground head) are projected to ``pooler.dim`` by one shared projector with a row / column
-  embedding, and a small trainable transformer over [CLS ; blocks] pools them (CLIP's
-  ``pooler_output`` = the CLS state, then
-  CLIP's own ``visual_projection``). As for the captioner, ``pixel_values`` may be images or the
+  foreground head) of each frame are projected to ``pooler.dim`` by one shared projector with a
+  row / column and a frame (start / now) embedding, plus ``change_cells`` tokens at the blocks whose
+  features changed most between the two frames (now + a projection of the change: where the moved
+  object left and arrived); with ``fuse_text`` the sentence's text-tower token states join the
+  sequence too (the pooler reads what it has to check: the image embedding depends on the sentence,
+  the score is still CLIP's cosine with the assertions); a small trainable transformer over
+  [CLS ; tokens] pools them (CLIP's ``pooler_output`` = the CLS state, then CLIP's own
+  ``visual_projection``). In the paper profile CLIP embeds each frame and ``pair_proj`` maps
+  (start, now, now - start) to one embedding. As for the captioner, ``pixel_values`` may be images or the
   tower's cached feature maps. Everything but the tower is trained from scratch (no pretrained
   text tower exists offline, so there is nothing for LoRA to adapt: ``lora.enabled`` is off by
   default and the LoRA path serves the paper profile).
 
-Training loss (:meth:`RewardModel.loss`), on (frame, positive, negative, holds) examples:
+Training loss (:meth:`RewardModel.loss`), on ((start, now), positive, negative, holds) examples:
 ``pair_weight`` x cross-entropy of [score(pos), score(neg)] against which one holds (the rule the
 reward applies) + ``contrastive_weight`` x CLIP's symmetric in-batch loss between the frames and
 the assertion that holds in each.
@@ -99,6 +114,13 @@ class RewardConfig:
     max_text_tokens: int = 32                  # assertions are truncated to this many tokens
     pair_weight: float = 1.0                   # weight of the positive-vs-negative cross-entropy
     contrastive_weight: float = 0.5            # weight of the in-batch image-text contrastive loss
+    frames: int = 2                            # 2: (frame where the sub-goal started, current frame); 1: current only
+    change_cells: int = 16                     # frames 2: extra tokens at the blocks that changed most between them
+    condition: str = "sentence"                # sentence: assertions made from the sub-instruction by the templates
+                                               # (any captioned sentence can be scored) | assertions: given pairs
+    positive_template: str = "{}"              # condition sentence: the positive assertion of sentence {}
+    negative_template: str = "not {}"          # ... and its negative
+    fuse_text: bool = False                    # the pooler also attends over the sentence's text-tower states
 
     def __post_init__(self) -> None:
         self.image_size = tuple(int(v) for v in self.image_size)  # type: ignore[assignment]
@@ -108,6 +130,16 @@ class RewardConfig:
             raise ValueError("reward: vision_source 'clip' needs a published CLIP checkpoint in clip_source")
         if self.pair_weight < 0 or self.contrastive_weight < 0 or self.pair_weight + self.contrastive_weight == 0:
             raise ValueError("reward: pair_weight and contrastive_weight must be >= 0 and not both 0")
+        if self.frames not in (1, 2) or self.change_cells < 0:
+            raise ValueError(f"reward: frames must be 1 or 2 and change_cells >= 0, got {self.frames}, "
+                             f"{self.change_cells}")
+        if self.condition not in ("sentence", "assertions"):
+            raise ValueError(f"reward.condition must be 'sentence' or 'assertions', got {self.condition!r}")
+        if self.condition == "sentence" and ("{}" not in self.positive_template or "{}" not in self.negative_template
+                                             or self.positive_template == self.negative_template):
+            raise ValueError("reward: positive_template and negative_template must differ and contain {}")
+        if self.fuse_text and (self.condition != "sentence" or self.vision_source == "clip"):
+            raise ValueError("reward.fuse_text needs condition 'sentence' and our tower (not vision_source clip)")
         bad = sorted(set(self.pooler) - {"dim", "layers", "heads", "mlp_ratio", "dropout"})
         if bad:
             raise ValueError(f"reward.pooler: unknown keys {bad}")
@@ -139,7 +171,8 @@ class TowerPooler(nn.Module):
     """
 
     def __init__(self, tower: nn.Module, pool: int = 2, select: int = 0, dim: int = 128, layers: int = 2,
-                 heads: int = 4, mlp_ratio: float = 2.0, dropout: float = 0.0):
+                 heads: int = 4, mlp_ratio: float = 2.0, dropout: float = 0.0, frames: int = 1,
+                 change_cells: int = 0, text_dim: int = 0):
         super().__init__()
         self.tower = tower
         self.tags: nn.Module | None = None
@@ -157,6 +190,15 @@ class TowerPooler(nn.Module):
                                            batch_first=True, norm_first=True)
         self.encoder = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(dim)
+        self.frames, self.change_cells = int(frames), int(change_cells) if frames > 1 else 0
+        if self.frames > 1:  # which frame a token comes from: the sub-goal's start or now
+            self.frame_emb = nn.Parameter(torch.randn(self.frames, dim) * 0.02)
+        if self.change_cells:  # where the scene changed: now + (now - start) at the blocks that changed most
+            self.delta = nn.Sequential(nn.LayerNorm(tower.dim), nn.Linear(tower.dim, dim))
+            self.change_emb = nn.Parameter(torch.randn(1, 1, dim) * 0.02)
+        if text_dim:  # the sentence's token states join the sequence (the pooler reads what to check)
+            self.text_proj = nn.Sequential(nn.LayerNorm(text_dim), nn.Linear(text_dim, dim))
+            self.text_emb = nn.Parameter(torch.randn(1, 1, dim) * 0.02)
         for p in self.tower.parameters():
             p.requires_grad_(False)
 
@@ -180,26 +222,64 @@ class TowerPooler(nn.Module):
         cells = self.tower(images)
         return cells.transpose(1, 2).reshape(cells.shape[0], -1, *self.grid)
 
-    def forward(self, pixel_values: torch.Tensor, interpolate_pos_encoding: bool = False, **_: Any):
+    def forward(self, pixel_values: torch.Tensor, interpolate_pos_encoding: bool = False,
+                text_states: torch.Tensor | None = None, text_mask: torch.Tensor | None = None, **_: Any):
+        """``pixel_values``: (B, C, ...) one frame, or (B, frames, C, ...) the sub-goal's start frame then the
+        current one (images or feature maps); ``text_states`` (B, L, text_dim) with ``text_mask`` (B, L):
+        the sentence's token states when the pooler reads it."""
         from transformers.modeling_outputs import BaseModelOutputWithPooling
 
         from pipelines.models.captioner import select_cells
 
         x = pixel_values
+        if x.dim() == 4:
+            x = x[:, None]
+        b, f = x.shape[:2]
+        if f != self.frames:
+            raise ValueError(f"reward pooler: expected {self.frames} frame(s) per sample, got {f}")
+        x = x.flatten(0, 1)
         if x.shape[1] != self.tower.dim:
             x = self.features(x)
         cells, idx, (_, pw) = select_cells(self.tower, x, self.select, self.pool)
         tokens = self.proj(cells) + self.row[idx // pw] + self.col[idx % pw]
         if self.tags is not None:  # object tags: the tower's class probabilities as word embeddings
-            with torch.no_grad():
-                probs = [self.tower.dense[h](cells).softmax(-1) for h in self.tag_heads]
-                for h, inverse in (self.renaming or {}).items():  # counterfactual names (see captioner.Renamer)
-                    k = self.tag_heads.index(h)
-                    probs[k] = probs[k].index_select(-1, inverse.to(probs[k].device))
-            tokens = tokens + self.tag_proj(self.tags.embed(probs))
-        h = torch.cat([self.cls.expand(x.shape[0], -1, -1), tokens], 1)
-        h = self.norm(self.encoder(h))
+            tokens = tokens + self._tag_tokens(cells)
+        tokens = tokens.reshape(b, f, *tokens.shape[1:])
+        if f > 1:
+            tokens = tokens + self.frame_emb[None, :, None]
+        parts = [self.cls.expand(b, -1, -1), tokens.flatten(1, 2)]
+        if self.change_cells:
+            maps = F.avg_pool2d(x, self.pool) if self.pool > 1 else x
+            maps = maps.reshape(b, f, *maps.shape[1:]).flatten(3).transpose(2, 3)   # (B, F, blocks, C)
+            now, change = maps[:, -1], maps[:, -1] - maps[:, 0]
+            k = min(self.change_cells, now.shape[1])
+            at = change.norm(dim=-1).topk(k, dim=1).indices.sort(dim=1).values       # (B, k)
+            pick = lambda t: t.gather(1, at[..., None].expand(-1, -1, t.shape[-1]))  # noqa: E731
+            ch = self.proj(pick(now)) + self.delta(pick(change)) + self.row[at // pw] + self.col[at % pw]
+            if self.tags is not None:
+                ch = ch + self._tag_tokens(pick(now))
+            parts.append(ch + self.change_emb)
+        mask = None
+        if text_states is not None:
+            if not hasattr(self, "text_proj"):
+                raise ValueError("reward pooler: built without text_dim, it cannot read a sentence")
+            parts.append(self.text_proj(text_states) + self.text_emb)
+            n_img = sum(p.shape[1] for p in parts[:-1])
+            keep = torch.ones(b, n_img, dtype=torch.bool, device=x.device)
+            tm = text_mask.bool() if text_mask is not None else torch.ones(text_states.shape[:2], dtype=torch.bool,
+                                                                             device=x.device)
+            mask = ~torch.cat([keep, tm], 1)  # True = ignore (padding)
+        h = torch.cat(parts, 1)
+        h = self.norm(self.encoder(h, src_key_padding_mask=mask))
         return BaseModelOutputWithPooling(last_hidden_state=h, pooler_output=h[:, 0])
+
+    def _tag_tokens(self, cells: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            probs = [self.tower.dense[h](cells).softmax(-1) for h in self.tag_heads]
+            for h, inverse in (self.renaming or {}).items():  # counterfactual names (see captioner.Renamer)
+                k = self.tag_heads.index(h)
+                probs[k] = probs[k].index_select(-1, inverse.to(probs[k].device))
+        return self.tag_proj(self.tags.embed(probs))
 
 
 def _build_tower(config: RewardConfig, root: Path | None) -> nn.Module:
@@ -225,7 +305,8 @@ class RewardModel(nn.Module):
         self.tokenizer = tokenizer
         if c.clip_source == "config":
             pooler = TowerPooler(tower if tower is not None else _build_tower(c, root), c.pool, c.select_cells,
-                                 **c.pooler)
+                                 **c.pooler, frames=c.frames, change_cells=c.change_cells,
+                                 text_dim=int(c.text["hidden_size"]) if c.fuse_text else 0)
             if clip is None:
                 text = {**c.text, "vocab_size": len(tokenizer), "pad_token_id": tokenizer.pad_token_id,
                         "bos_token_id": _bos(tokenizer), "eos_token_id": _eos(tokenizer)}
@@ -242,6 +323,10 @@ class RewardModel(nn.Module):
         elif clip is None:
             clip = CLIPModel.from_pretrained(c.clip_source)
         self.clip = clip
+        if c.frames > 1 and not isinstance(clip.vision_model, TowerPooler):
+            # a published CLIP sees one image: its embeddings of (start, now, now - start) -> one embedding
+            d = int(clip.config.projection_dim)
+            self.pair_proj = nn.Linear(3 * d, d)
         if c.vision_source == "clip":
             self.register_buffer("mean", torch.tensor(CLIP_MEAN).view(1, 3, 1, 1), persistent=False)
             self.register_buffer("std", torch.tensor(CLIP_STD).view(1, 3, 1, 1), persistent=False)
@@ -256,12 +341,23 @@ class RewardModel(nn.Module):
         return isinstance(self.base.vision_model, TowerPooler)
 
     def pixel_values(self, images: torch.Tensor) -> torch.Tensor:
-        """(B, 3, H, W) in [0, 1] -> the vision side's input (tower feature maps, or resized normalised pixels)."""
+        """Images in [0, 1], (B, 3, H, W) or (B, frames, 3, H, W) -> the vision side's input of the same
+        layout (tower feature maps, or resized normalised pixels)."""
+        if images.dim() == 5:
+            b, f = images.shape[:2]
+            x = self.pixel_values(images.flatten(0, 1))
+            return x.reshape(b, f, *x.shape[1:])
         if self.caches_features:
             return self.base.vision_model.features(images)
         size = int(self.base.config.vision_config.image_size)
         x = F.interpolate(images, size=(size, size), mode="bicubic", align_corners=False)
         return (x - self.mean) / self.std
+
+    def assertions(self, sentences: Sequence[str]) -> tuple[list[str], list[str]]:
+        """(positives, negatives) made from sub-instruction sentences by the config's templates: any
+        sentence, no plan needed (``condition: sentence``)."""
+        c = self.config
+        return ([c.positive_template.format(t) for t in sentences], [c.negative_template.format(t) for t in sentences])
 
     def tokenize(self, texts: Sequence[str]) -> dict[str, torch.Tensor]:
         """``[BOS] text [EOS]`` ids and mask (padded; CLIP pools at the end token)."""
@@ -280,42 +376,78 @@ class RewardModel(nn.Module):
             mask[i, :len(r)] = 1
         return {"input_ids": ids, "attention_mask": mask}
 
-    def image_embeds(self, pixel_values: torch.Tensor) -> torch.Tensor:
-        e = self.base.get_image_features(pixel_values=pixel_values).pooler_output
-        return F.normalize(e, dim=-1)
-
-    def text_embeds(self, texts: Sequence[str]) -> torch.Tensor:
+    def _text(self, texts: Sequence[str]):
+        """(normalised embeddings (N, d), token states (N, L, hidden), mask (N, L)) of ``texts``."""
         enc = self.tokenize(texts)
         dev = next(self.parameters()).device
-        e = self.base.get_text_features(input_ids=enc["input_ids"].to(dev),
-                                        attention_mask=enc["attention_mask"].to(dev)).pooler_output
+        mask = enc["attention_mask"].to(dev)
+        out = self.base.get_text_features(input_ids=enc["input_ids"].to(dev), attention_mask=mask)
+        return F.normalize(out.pooler_output, dim=-1), out.last_hidden_state, mask
+
+    def text_embeds(self, texts: Sequence[str]) -> torch.Tensor:
+        return self._text(texts)[0]
+
+    def image_embeds(self, pixel_values: torch.Tensor, sentences: Sequence[str] | None = None,
+                     _states: tuple | None = None) -> torch.Tensor:
+        """Normalised embeddings of the vision side's inputs: (B, ...) one frame or (B, frames, ...); with
+        ``fuse_text`` the pooler also reads each sample's sentence."""
+        c = self.config
+        vm = self.base.vision_model
+        if isinstance(vm, TowerPooler):
+            kw = {}
+            if c.fuse_text:
+                if sentences is None and _states is None:
+                    raise ValueError("reward: this model reads the sub-instruction (fuse_text): pass the sentences")
+                _, states, mask = _states if _states is not None else self._text(sentences)
+                kw = {"text_states": states, "text_mask": mask}
+            e = self.base.visual_projection(vm(pixel_values, **kw).pooler_output)
+        elif c.frames > 1:
+            b, f = pixel_values.shape[:2]
+            e = self.base.get_image_features(pixel_values=pixel_values.flatten(0, 1)).pooler_output
+            e = e.reshape(b, f, -1)
+            e = self.pair_proj(torch.cat([e[:, 0], e[:, -1], e[:, -1] - e[:, 0]], -1))
+        else:
+            e = self.base.get_image_features(pixel_values=pixel_values).pooler_output
         return F.normalize(e, dim=-1)
 
-    def pair_scores(self, pixel_values: torch.Tensor, positives: Sequence[str],
-                    negatives: Sequence[str]) -> torch.Tensor:
-        """(B, 2): scaled cosine of each image with its positive and its negative assertion."""
-        img = self.image_embeds(pixel_values)
-        t = self.text_embeds(list(positives) + list(negatives))
+    def _scores(self, pixel_values: torch.Tensor, positives: Sequence[str], negatives: Sequence[str],
+                sentences: Sequence[str] | None):
+        """(image embeddings, text embeddings [pos ; neg], the scale) of one batch."""
         b = len(positives)
-        scale = self.base.logit_scale.exp().clamp(max=100.0)
+        texts = list(positives) + list(negatives)
+        fuse = self.config.fuse_text and isinstance(self.base.vision_model, TowerPooler)
+        if fuse and sentences is None:
+            raise ValueError("reward: this model reads the sub-instruction (fuse_text): pass the sentences")
+        if fuse:
+            texts += list(sentences)
+        t, states, mask = self._text(texts)
+        st = (None, states[2 * b:], mask[2 * b:]) if fuse else None
+        img = self.image_embeds(pixel_values, _states=st)
+        return img, t[: 2 * b], self.base.logit_scale.exp().clamp(max=100.0)
+
+    def pair_scores(self, pixel_values: torch.Tensor, positives: Sequence[str], negatives: Sequence[str],
+                    sentences: Sequence[str] | None = None) -> torch.Tensor:
+        """(B, 2): scaled cosine of each sample's image(s) with its positive and its negative assertion."""
+        img, t, scale = self._scores(pixel_values, positives, negatives, sentences)
+        b = len(positives)
         return torch.stack([(img * t[:b]).sum(-1), (img * t[b:]).sum(-1)], 1) * scale
 
     # -- training
     def loss(self, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
-        """``pair_weight`` x CE(pos vs neg) + ``contrastive_weight`` x in-batch CLIP loss (see the module docstring)."""
+        """``pair_weight`` x CE(pos vs neg) + ``contrastive_weight`` x in-batch CLIP loss (see the module docstring).
+
+        ``batch``: pixel_values, positive, negative, holds and, for a model that reads it, sentence."""
         c = self.config
         pooler = self.base.vision_model
+        pos, neg, holds = list(batch["positive"]), list(batch["negative"]), batch["holds"].bool()
+        b = len(pos)
         if batch.get("renaming") and isinstance(pooler, TowerPooler):
             pooler.renaming = batch["renaming"]  # the assertions were rewritten: move the tags alike
         try:
-            img = self.image_embeds(batch["pixel_values"])
+            img, t, scale = self._scores(batch["pixel_values"], pos, neg, batch.get("sentence"))
         finally:
             if isinstance(pooler, TowerPooler):
                 pooler.renaming = None
-        pos, neg, holds = list(batch["positive"]), list(batch["negative"]), batch["holds"].bool()
-        b = len(pos)
-        t = self.text_embeds(pos + neg)
-        scale = self.base.logit_scale.exp().clamp(max=100.0)
         pair = torch.stack([(img * t[:b]).sum(-1), (img * t[b:]).sum(-1)], 1) * scale
         target = (~holds).long()  # 0: the positive holds, 1: the negative does
         pair_loss = F.cross_entropy(pair, target)
@@ -333,13 +465,14 @@ class RewardModel(nn.Module):
     # -- inference
     @torch.no_grad()
     def judge(self, images: torch.Tensor, positives: Sequence[str], negatives: Sequence[str],
-              features: bool = False) -> np.ndarray:
-        """Whether each positive assertion scores at least its negative: images (B, 3, H, W) in [0, 1]
-        (or, with ``features``, the vision side's inputs)."""
+              features: bool = False, sentences: Sequence[str] | None = None) -> np.ndarray:
+        """Whether each positive assertion scores at least its negative: images (B, 3, H, W) or, for a
+        two-frame model, (B, 2, 3, H, W) (start, now) in [0, 1] (or, with ``features``, the vision side's
+        inputs); ``sentences`` for a model that reads the sub-instruction."""
         was = self.training
         self.eval()
         pv = images if features else self.pixel_values(images)
-        s = self.pair_scores(pv, positives, negatives)
+        s = self.pair_scores(pv, positives, negatives, sentences)
         self.train(was)
         return (s[:, 0] >= s[:, 1]).cpu().numpy()
 
@@ -420,6 +553,9 @@ def apply_lora(model: RewardModel, r: int = 8, alpha: int = 16, dropout: float =
         prm.requires_grad_(False)
     model.clip = lora_wrap(model.clip, r, alpha, dropout, target_modules)
     unfreeze(model, train_modules, "reward.lora.train_modules", skip=(".tower.",))
+    if hasattr(model, "pair_proj"):  # new with the two-frame input: nothing pretrained to keep
+        for prm in model.pair_proj.parameters():
+            prm.requires_grad_(True)
     return model
 
 
@@ -436,20 +572,57 @@ def _model(model: str | Path | RewardModel) -> RewardModel:
     return _MODELS[key]
 
 
-def subgoal_reward(image: np.ndarray, positive: str, negative: str, n_subgoals: int,
-                   model: str | Path | RewardModel = "models/reward") -> float:
-    """MultiReAct's reward of one image (H, W, 3) uint8 for one sub-goal: 1/N or 0 (:func:`reward_rule`).
-
-    ``model``: a trained :class:`RewardModel` or its folder (loaded once, then cached).
-    """
-    m = _model(model)
+def _image(image: np.ndarray, what: str) -> torch.Tensor:
     img = np.asarray(image)
     if img.ndim != 3 or img.shape[-1] != 3:
-        raise ValueError(f"subgoal_reward: expected an (H, W, 3) image, got shape {img.shape}")
+        raise ValueError(f"{what}: expected an (H, W, 3) image, got shape {img.shape}")
     if img.dtype != np.uint8:
         img = np.clip(img * (255.0 if img.max() <= 1.0 else 1.0), 0, 255).astype(np.uint8)
-    x = torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1).float().div_(255.0)[None]
+    return torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1).float().div_(255.0)
+
+
+def subgoal_reward(image: np.ndarray, positive: str, negative: str, n_subgoals: int,
+                   model: str | Path | RewardModel = "models/reward", start: np.ndarray | None = None,
+                   sentence: str | None = None) -> float:
+    """MultiReAct's reward of one image (H, W, 3) uint8 for one sub-goal: 1/N or 0 (:func:`reward_rule`).
+
+    ``start``: the frame where the sub-goal started (a two-frame model compares it with ``image``;
+    None: ``image`` itself, i.e. nothing happened yet); ``sentence``: the sub-instruction, for a
+    model that reads it (``fuse_text``). ``model``: a trained :class:`RewardModel` or its folder
+    (loaded once, then cached).
+    """
+    m = _model(model)
+    x = _image(image, "subgoal_reward")
+    if m.config.frames > 1:
+        x0 = x if start is None else _image(start, "subgoal_reward (start)")
+        if x0.shape != x.shape:
+            raise ValueError(f"subgoal_reward: start frame {tuple(x0.shape)} and frame {tuple(x.shape)} differ")
+        x = torch.stack([x0, x])
     m.eval()
     with torch.no_grad():
-        s = m.pair_scores(m.pixel_values(x), [positive], [negative])[0]
+        s = m.pair_scores(m.pixel_values(x[None]), [positive], [negative],
+                          None if sentence is None else [sentence])[0]
     return reward_rule(float(s[0]), float(s[1]), n_subgoals)
+
+
+def sentence_reward(start: np.ndarray | None, image: np.ndarray, sentence: str, n_subgoals: int,
+                    model: str | Path | RewardModel = "models/reward") -> float:
+    """The reward of any sub-instruction sentence (say, a caption): its assertions come from the
+    sentence itself (:meth:`RewardModel.assertions`), the frames are (where the sub-goal started, now).
+
+    >>> m = RewardModel(RewardConfig(image_size=(32, 64), vision_source="scratch",
+    ...                              vision={"stem_channels": [4, 8], "dim": 16, "layers": 1, "heads": 2},
+    ...                              pooler={"dim": 16, "layers": 1, "heads": 2}, change_cells=4,
+    ...                              text={"hidden_size": 16, "num_hidden_layers": 1, "num_attention_heads": 2,
+    ...                                    "intermediate_size": 32, "max_position_embeddings": 16}),
+    ...                 build_tokenizer(RewardConfig(), ["put the red block into the bowl", "not"]))
+    >>> img = np.zeros((32, 64, 3), np.uint8)
+    >>> sentence_reward(img, img, "put the red block into the bowl", 2, model=m) in (0.0, 0.5)
+    True
+    """
+    m = _model(model)
+    if m.config.condition != "sentence":
+        raise ValueError("sentence_reward: this reward model scores given assertion pairs (condition: assertions); "
+                         "use subgoal_reward")
+    (pos,), (neg,) = m.assertions([sentence])
+    return subgoal_reward(image, pos, neg, n_subgoals, m, start=start, sentence=sentence)

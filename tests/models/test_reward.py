@@ -1,6 +1,7 @@
 """Reward: the r_t rule, CLIP wiring (frozen tower behind the pooler, LoRA only on CLIP's q / v), adapter
-save / reload, training examples from the labels, and a few-step run of the train_reward stage on a tiny
-real LeRobot dataset."""
+save / reload, training examples from the labels, the (start frame, current frame) input actually used
+by a tiny model trained a few steps on real demo frames, any sentence scored, and a few-step run of the
+train_reward stage on a tiny real LeRobot dataset (two suites)."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from pipelines.models.reward import (
     apply_lora,
     build_tokenizer,
     reward_rule,
+    sentence_reward,
     subgoal_reward,
 )
 from tests.models.multireact_fixtures import IMAGE, TINY_VISION, tiny_demos, tiny_stage_cfg  # noqa: F401
@@ -30,17 +32,30 @@ ASSERTIONS = ["the red block is in the blue bowl", "the red block is not in the 
               "the green letter A is rotated 90 degrees", "the green letter A is not rotated 90 degrees"]
 
 
-def tiny_model() -> RewardModel:
-    cfg = RewardConfig(image_size=IMAGE, vision_source="scratch", vision=TINY_VISION, pooler=TINY_POOLER,
-                       text=TINY_TEXT, projection_dim=16)
+SENTENCES = ["put the red block into the blue bowl", "rotate the green letter A 90 degrees"]
+
+
+def tiny_config(**kw) -> RewardConfig:
+    return RewardConfig(**{"image_size": IMAGE, "vision_source": "scratch", "vision": TINY_VISION,
+                           "pooler": TINY_POOLER, "text": TINY_TEXT, "projection_dim": 16, "change_cells": 4,
+                           "fuse_text": True, **kw})
+
+
+def tiny_model(**kw) -> RewardModel:
+    cfg = tiny_config(**kw)
     torch.manual_seed(0)
-    return RewardModel(cfg, build_tokenizer(cfg, ASSERTIONS))
+    return RewardModel(cfg, build_tokenizer(cfg, ASSERTIONS + SENTENCES + ["not"]))
 
 
 def _batch(model: RewardModel):
-    images = torch.rand(2, 3, *IMAGE, generator=torch.Generator().manual_seed(0))
-    return {"pixel_values": model.pixel_values(images), "positive": [ASSERTIONS[0], ASSERTIONS[2]],
-            "negative": [ASSERTIONS[1], ASSERTIONS[3]], "holds": torch.tensor([True, False])}
+    shape = (2, 2, 3, *IMAGE) if model.config.frames > 1 else (2, 3, *IMAGE)
+    images = torch.rand(*shape, generator=torch.Generator().manual_seed(0))
+    if model.config.condition == "sentence":
+        pos, neg = model.assertions(SENTENCES)
+    else:
+        pos, neg = [ASSERTIONS[0], ASSERTIONS[2]], [ASSERTIONS[1], ASSERTIONS[3]]
+    return {"pixel_values": model.pixel_values(images), "positive": pos, "negative": neg, "sentence": SENTENCES,
+            "holds": torch.tensor([True, False])}
 
 
 # ------------------------------------------------------------------------------ the rule
@@ -54,15 +69,86 @@ def test_reward_rule():
 
 def test_subgoal_reward_follows_the_scores():
     m = tiny_model().eval()
-    img = (np.random.default_rng(0).random((*IMAGE, 3)) * 255).astype(np.uint8)
-    x = torch.from_numpy(img).permute(2, 0, 1).float()[None] / 255
+    rng = np.random.default_rng(0)
+    start, img = ((rng.random((*IMAGE, 3)) * 255).astype(np.uint8) for _ in range(2))
+    x = torch.stack([torch.from_numpy(a).permute(2, 0, 1).float() / 255 for a in (start, img)])[None]
+    (pos,), (neg,) = m.assertions([SENTENCES[0]])
+    assert (pos, neg) == (SENTENCES[0], f"not {SENTENCES[0]}")
     with torch.no_grad():
-        s = m.pair_scores(m.pixel_values(x), [ASSERTIONS[0]], [ASSERTIONS[1]])[0]
-    r = subgoal_reward(img, ASSERTIONS[0], ASSERTIONS[1], 3, model=m)
+        s = m.pair_scores(m.pixel_values(x), [pos], [neg], [SENTENCES[0]])[0]
+    r = sentence_reward(start, img, SENTENCES[0], 3, model=m)
     assert r == (1 / 3 if s[0] >= s[1] else 0.0)
-    assert subgoal_reward(img, ASSERTIONS[1], ASSERTIONS[0], 3, model=m) == (1 / 3 if s[1] >= s[0] else 0.0)
+    assert subgoal_reward(img, pos, neg, 3, model=m, start=start, sentence=SENTENCES[0]) == r
     with pytest.raises(ValueError):
-        subgoal_reward(img[..., 0], ASSERTIONS[0], ASSERTIONS[1], 3, model=m)
+        sentence_reward(start, img[..., 0], SENTENCES[0], 3, model=m)
+    with pytest.raises(ValueError, match="start frame"):
+        sentence_reward(start[:, :10], img, SENTENCES[0], 3, model=m)
+
+
+def test_any_sentence_is_scored_and_changes_the_score():
+    """No plan is looked up: a sentence never seen in training (unknown words included) is scored, and
+    the pooler reads it (fuse_text), so another sentence gives another image embedding."""
+    m = tiny_model().eval()
+    b = _batch(m)
+    pv = b["pixel_values"][:1]
+    with torch.no_grad():
+        e1 = m.image_embeds(pv, ["put the red block into the blue bowl"])
+        e2 = m.image_embeds(pv, ["sweep the purple gizmo onto the moon"])
+    assert not torch.allclose(e1, e2)
+    img = np.zeros((*IMAGE, 3), np.uint8)
+    assert sentence_reward(img, img, "sweep the purple gizmo onto the moon", 4, model=m) in (0.0, 0.25)
+
+
+def test_the_start_frame_enters_the_score():
+    m = tiny_model().eval()
+    b = _batch(m)
+    pv = b["pixel_values"][:1]
+    other_start = torch.cat([pv[:, 1:], pv[:, 1:]], 1)  # start = now: nothing happened
+    with torch.no_grad():
+        a = m.pair_scores(pv, b["positive"][:1], b["negative"][:1], SENTENCES[:1])
+        c = m.pair_scores(other_start, b["positive"][:1], b["negative"][:1], SENTENCES[:1])
+    assert not torch.allclose(a, c)
+    with pytest.raises(ValueError, match="2 frame"):
+        m.pair_scores(pv[:, 1], b["positive"][:1], b["negative"][:1], SENTENCES[:1])
+
+
+def test_a_tiny_model_learns_what_only_the_start_frame_shows(tiny_demos):  # noqa: F811
+    """Real demo frames: the frame after sub-goal i, judged against sub-goal i's sentence, holds when the
+    start is the frame before the sub-goal and does not when the start is that frame itself. The current
+    frame and the sentence are the same, so only the start frame can tell: a two-frame model trained a
+    few dozen steps gets every pair right; a one-frame model cannot (it says the same for both)."""
+    from pipelines.models.demo_clips import load_demo_episodes
+
+    eps = load_demo_episodes(tiny_demos, keep="boundaries")
+    pairs = []  # (episode, start, now, sentence, holds)
+    for e, ep in enumerate(eps):
+        b = ep.boundaries
+        for i, sub in enumerate(ep.sub_instructions):
+            pairs += [(e, b[i], b[i + 1], sub["text"], True), (e, b[i + 1], b[i + 1], sub["text"], False)]
+    frames = lambda e, i: torch.from_numpy(eps[e].frames[i]).permute(2, 0, 1).float() / 255  # noqa: E731
+    images = torch.stack([torch.stack([frames(e, s), frames(e, n)]) for e, s, n, _, _ in pairs])
+    sentences = [p[3] for p in pairs]
+    holds = torch.tensor([p[4] for p in pairs])
+
+    def train(frames_in: int):
+        torch.manual_seed(0)
+        cfg = tiny_config(frames=frames_in, change_cells=4 if frames_in == 2 else 0)
+        m = RewardModel(cfg, build_tokenizer(cfg, sentences + ["not"]))
+        x = m.pixel_values(images if frames_in == 2 else images[:, 1])
+        opt = torch.optim.AdamW([p for p in m.parameters() if p.requires_grad], lr=3e-3)
+        pos, neg = m.assertions(sentences)
+        for _ in range(60):
+            loss, _ = m.loss({"pixel_values": x, "positive": pos, "negative": neg, "sentence": sentences,
+                              "holds": holds})
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        return m.judge(x, pos, neg, features=True, sentences=sentences)
+
+    said = train(2)
+    assert (said == holds.numpy()).all(), said
+    said1 = train(1)
+    assert (said1[0::2] == said1[1::2]).all()  # same current frame and sentence: the same answer
 
 
 # ------------------------------------------------------------------------------ examples from the labels
@@ -75,13 +161,27 @@ def test_reward_examples_skip_ambiguous_before_frames():
                                        "start": start, "end": end, "objects": [obj]}
     ep = _ep([s("move x to the left", "x", 0, 30), s("move y to the top", "y", 30, 60),
               s("move x to the left", "x", 60, 100)])
-    direct = [(e.subgoal, e.frame, e.holds) for e in reward_examples([ep])]
-    assert (0, 29, True) in direct and (0, 0, False) in direct
-    assert (2, 99, True) in direct and not any(g == 2 and not h for g, _, h in direct)  # repeated positive
-    ext = [(e.subgoal, e.frame, e.holds) for e in reward_examples([ep], extended=True)]
-    assert (0, 59, True) in ext and (0, 99, True) not in ext     # until x moves again
-    assert (1, 0, False) in ext                                   # y had not moved before
-    assert all(e.direct for e in reward_examples([ep]))
+    direct = [(e.subgoal, e.start, e.frame, e.holds) for e in reward_examples([ep])]
+    assert (0, 0, 29, True) in direct and (0, 0, 0, False) in direct
+    assert (1, 29, 59, True) in direct and (1, 29, 29, False) in direct    # start: the boundary before the sub-goal
+    assert (2, 59, 99, True) in direct and not any(g == 2 and not h for g, _, _, h in direct)  # repeated positive
+    assert all(e.direct and e.pair in ("after", "before") for e in reward_examples([ep]))
+    assert all(e.text == ep.sub_instructions[e.subgoal]["text"] for e in reward_examples([ep]))
+    ext = [(e.subgoal, e.start, e.frame, e.holds) for e in reward_examples([ep], extended=True)]
+    assert (0, 0, 59, True) in ext and (0, 0, 99, True) not in ext     # until x moves again
+    other = [(e.subgoal, e.start, e.frame, e.holds) for e in reward_examples([ep], others=True) if e.pair == "other"]
+    # sub-goal 1 (y) judged on sub-goal 0's change: x moved, y did not; nothing for the repeated sub-goal 2
+    assert other == [(1, 0, 29, False)]
+
+
+def test_other_pairs_stop_at_the_objects_previous_move():
+    s = lambda text, obj, start, end: {"text": text, "positive": f"{text} holds", "negative": f"{text} not",  # noqa: E731
+                                       "start": start, "end": end, "objects": [obj]}
+    ep = _ep([s("move y to the top", "y", 0, 20), s("move x to the right", "x", 20, 40),
+              s("move z to the top", "z", 40, 60), s("put x back where it was", "x", 60, 100)])
+    other = {(e.start, e.frame) for e in reward_examples([ep], others=True) if e.pair == "other" and e.subgoal == 3}
+    assert other == {(39, 59), (19, 39)}   # z's move, then x's own earlier move (not to this goal); not y's
+    assert all(not e.holds for e in reward_examples([ep], others=True) if e.pair == "other")
 
 
 # ------------------------------------------------------------------------------ wiring
@@ -115,12 +215,12 @@ def test_adapter_saves_apart_and_reloads_to_identical_outputs(tmp_path):
     m.eval()
     b = _batch(m)
     with torch.no_grad():
-        want = m.pair_scores(b["pixel_values"], b["positive"], b["negative"])
+        want = m.pair_scores(b["pixel_values"], b["positive"], b["negative"], b["sentence"])
     m.save_pretrained(tmp_path / "rw")
     assert (tmp_path / "rw" / "adapter" / "adapter_model.safetensors").exists()
     back = RewardModel.from_pretrained(tmp_path / "rw")
     with torch.no_grad():
-        got = back.pair_scores(b["pixel_values"], b["positive"], b["negative"])
+        got = back.pair_scores(b["pixel_values"], b["positive"], b["negative"], b["sentence"])
     assert torch.allclose(want, got, atol=1e-5)
 
 
@@ -130,21 +230,28 @@ def test_train_reward_stage_few_steps(tiny_demos, tmp_path):  # noqa: F811
 
     cfg = tiny_stage_cfg("reward", tiny_demos, tmp_path, {
         "heldout_dir": str(tiny_demos), "eval_batch_size": 8,
-        "model": {"pooler": TINY_POOLER, "text": TINY_TEXT, "projection_dim": 16},
+        # the same tiny dataset stands in for a second suite: trained on together, evaluated apart
+        "more_suites": {"ravens": {"demos_dir": str(tiny_demos), "heldout_dir": str(tiny_demos),
+                                   "repo_id": "local/vima_demos"}},
+        "model": {"pooler": TINY_POOLER, "text": TINY_TEXT, "projection_dim": 16, "change_cells": 4},
         "lora": {"enabled": True}})
     m = train_reward.run(cfg)
     assert m["train"]["phases"]["base"]["steps"] == 3 and m["train"]["phases"]["lora"]["steps"] == 3
+    assert m["train"]["episodes"] == 6                          # both suites' episodes
     t = m["test_L1"]
     assert t["pairs"] == 8 and 0.0 <= t["agreement"] <= 1.0   # 1 + 1 + 2 sub-goals, before and after each
+    assert t["other_pairs"] == 1 and t["other_agreement"] in (0.0, 1.0)  # same_shape's 2nd judged on its 1st move
     assert set(t["per_kind"]) >= {"put_in", "rotate"}
+    assert m["ravens/test_L1"]["pairs"] == 8                   # the second suite's sets carry its prefix
+    assert set(m["per_suite"]) == {"vima", "ravens"} and m["per_suite"]["ravens"]["test_L1"]["pairs"] == 8
     out = tmp_path / "reward"
     assert json.loads((out / "metrics.json").read_text())["test_L1"]["pairs"] == 8
     assert (out / "adapter" / "adapter_config.json").exists() and "| test_L1 | 8 |" in (out / "README.md").read_text()
     assert (tmp_path / "figures" / "reward_learning_curve.png").exists()
     back = RewardModel.from_pretrained(out)
+    assert back.config.frames == 2 and back.config.fuse_text
     img = np.zeros((*IMAGE, 3), np.uint8)
-    assert subgoal_reward(img, "the red block is in the blue bowl", "the red block is not in the blue bowl", 2,
-                          model=back) in (0.0, 0.5)
+    assert sentence_reward(img, img, "put the red block into the blue bowl", 2, model=back) in (0.0, 0.5)
 
 
 def test_object_tags_enter_the_pooler_through_the_text_tower_embeddings():
@@ -192,7 +299,7 @@ def test_paper_profile_path_loads_a_clip_checkpoint_with_lora_on_both_towers(tmp
     assert any("vision_model" in n for n in lora) and any("text_model" in n for n in lora)
     assert all(".q_proj." in n or ".v_proj." in n for n in lora)
     b = _batch(m)
-    assert b["pixel_values"].shape == (2, 3, 32, 32)
+    assert b["pixel_values"].shape == (2, 2, 3, 32, 32)   # (start, now), each resized for CLIP
     loss, _ = m.loss(b)
     assert torch.isfinite(loss)
     m.save_pretrained(tmp_path / "adapted")
@@ -212,9 +319,9 @@ def test_renaming_moves_the_pooler_tags_and_resets():
     m = RewardModel(cfg, build_tokenizer(cfg, ASSERTIONS + ["blue swirl bowl"])).eval()
     b = _batch(m)
     with torch.no_grad():
-        plain = m.image_embeds(b["pixel_values"])
+        plain = m.image_embeds(b["pixel_values"], b["sentence"])
         loss, _ = m.loss({**b, "renaming": {"texture": torch.tensor([0, 2, 1])}})
         assert torch.isfinite(loss) and m.base.vision_model.renaming is None
         m.base.vision_model.renaming = {"texture": torch.tensor([0, 2, 1])}
-        swapped = m.image_embeds(b["pixel_values"])
+        swapped = m.image_embeds(b["pixel_values"], b["sentence"])
     assert not torch.allclose(plain, swapped)
