@@ -1,24 +1,32 @@
 """Stage `train_reward`: MultiReAct's CLIP-style reward, trained on demo frames and checked against ground truth.
 
-Reads the demos stage's LeRobot dataset (``reward.demos_dir``): per episode the top camera's
-frame 0 and the settled last frame of every sub-goal (the boundary frames), and the sub-goals'
-positive / negative assertions (``meta/subgoals.jsonl``). The last ``reward.test_per_task``
-episodes of every task (by seed) are held out, as for the captioner.
+Reads the demos stage's LeRobot dataset (``reward.demos_dir``, suite ``reward.suite``) and every
+dataset of ``reward.more_suites`` (the ravens demos): per episode the top camera's frame 0 and the
+settled last frame of every sub-goal (the boundary frames), and the sub-goals' sentences and
+assertions (``meta/subgoals.jsonl``). Per suite, the last ``reward.test_per_task`` episodes of every
+task (by seed) are held out for test, as for the captioner, and the ``reward.val_per_task`` before
+them for validation (the curve points; tuning looks at these only). Training uses every suite's
+remaining episodes together. The frozen tower's features of every boundary frame are computed
+once and cached (:class:`pipelines.models.demo_clips.FrameCache`).
 
-Training examples (:func:`pipelines.models.demo_clips.reward_examples`, ``extended``): the frame
-after a sub-goal with its positive assertion holding, the frame before it with the negative
-holding, plus the later / earlier boundaries at which the truth still follows from the labels.
+Training examples (:func:`pipelines.models.demo_clips.reward_examples`): (frame where the sub-goal
+started, frame now, sub-instruction, holds) - after / before each sub-goal, with ``extended`` later
+boundaries while the sub-goal still holds, with ``other_pairs`` earlier sub-goals' changes judged
+against a later sentence (it does not hold yet), plus ``foreign_negatives`` (another episode's
+sentence whose object is not in the scene).
 Loss: positive-vs-negative cross-entropy + in-batch CLIP loss (:meth:`pipelines.models.reward.RewardModel.loss`).
 
 Evaluation: agreement of the reward's decision (positive scores >= negative) with the ground
 truth on the held-out episodes' direct pairs (the frame before and the frame after each
-sub-goal): ``test_id`` (held-out episodes of the training tasks) and, from
-``reward.heldout_dir`` (the ``demos_heldout`` stage), ``test_L2`` (texture pools swapped) and
-``test_L3`` (held-out shapes and textures); overall, before / after, per sub-goal kind and per
-task; plus the extended pairs. Outputs: ``reward.out_dir`` (models/reward/: config.json,
-tokenizer/, model.safetensors, adapter/ when LoRA is on, metrics.json), the learning curve
-(``reward.curve`` .csv/.json, ``reward.figure``), the headline figures for DVC (``reward.metrics``);
-checkpoints in ``reward.checkpoint_dir``.
+sub-goal, both judged from the sub-goal's start frame): ``test_id`` (held-out episodes of the
+training tasks), ``val``, and, from ``reward.heldout_dir`` (the ``demos_heldout`` stage),
+``test_L2`` (texture pools swapped) and ``test_L3`` (held-out shapes and textures); a further
+suite's sets carry its name (``ravens/test_id``) and ``per_suite`` groups them; overall, before /
+after, per sub-goal kind and per task, ``other_agreement`` on the "other" pairs (with the start
+frame, "before" alone is easy: nothing changed), plus the extended pairs. Outputs:
+``reward.out_dir`` (models/reward/: config.json, tokenizer/, model.safetensors, adapter/ when LoRA
+is on, metrics.json), the learning curve (``reward.curve`` .csv/.json, ``reward.figure``), the
+headline figures for DVC (``reward.headline``); checkpoints in ``reward.checkpoint_dir``.
 
 Commands:
     python -m pipelines.train_reward
@@ -434,13 +442,16 @@ def _phase_summary(res, tc, world: int, model) -> dict[str, Any]:
 
 
 def headline(cfg: DictConfig, metrics: dict):
-    """``reward.agreement`` (with the simulator's ground truth, held-out frames of the training tasks) and
-    ``reward.ood_agreement`` (L2 / L3, their mean); per kind, task and level: ``<out_dir>/metrics.json``."""
+    """``reward.agreement`` (with the simulator's ground truth, held-out frames of the training tasks),
+    ``reward.ood_agreement`` (L2 / L3, their mean) and ``reward.<suite>_agreement`` for every further
+    suite (ravens); per kind, task and level: ``<out_dir>/metrics.json``."""
     from pipelines.headline import Headline, rnd
 
-    return Headline(cfg.reward.get("headline"), "reward",
-                    {"agreement": rnd(metrics.get("test_id_agreement")),
-                     "ood_agreement": rnd(metrics.get("test_ood_agreement"))})
+    numbers = {"agreement": rnd(metrics.get("test_id_agreement")),
+               "ood_agreement": rnd(metrics.get("test_ood_agreement"))}
+    for suite in cfg.reward.get("more_suites") or {}:  # each further suite's held-out agreement (ravens)
+        numbers[f"{suite}_agreement"] = rnd(metrics.get(f"{suite}_agreement"))
+    return Headline(cfg.reward.get("headline"), "reward", numbers)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

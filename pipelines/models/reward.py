@@ -418,10 +418,12 @@ class RewardModel(nn.Module):
         fuse = self.config.fuse_text and isinstance(self.base.vision_model, TowerPooler)
         if fuse and sentences is None:
             raise ValueError("reward: this model reads the sub-instruction (fuse_text): pass the sentences")
-        if fuse:
+        same = fuse and list(sentences) == list(positives)  # positive_template "{}": the sentence is encoded already
+        if fuse and not same:
             texts += list(sentences)
         t, states, mask = self._text(texts)
-        st = (None, states[2 * b:], mask[2 * b:]) if fuse else None
+        at = 0 if same else 2 * b
+        st = (None, states[at:at + b], mask[at:at + b]) if fuse else None
         img = self.image_embeds(pixel_values, _states=st)
         return img, t[: 2 * b], self.base.logit_scale.exp().clamp(max=100.0)
 
