@@ -64,8 +64,8 @@ model:                                  # pipelines.models.reward.RewardConfig
   negative_template: "not {}"           # ... and the negative
   fuse_text: true                       # the pooler also attends over the sentence's token states
 train:                                  # pipelines.models.training.TrainConfig; max_steps 0 skips the full training
-  max_steps: 2000                       # optimizer steps at most (~0.2 s each here with 1 thread: the minutes bind)
-  max_minutes: 5.0                      # wall-clock budget; the lr decay follows whichever budget is nearer its end
+  max_steps: 1200                       # optimizer steps: the budget (~0.23 CPU-s each here; vima + ravens demos)
+  max_minutes: 10.0                     # safety cap only (a run it stops is reported as stopped_by max_minutes)
   batch_size: 32                        # frames per process per step
   lr: 1.0e-3                            # AdamW peak learning rate
   weight_decay: 0.01
@@ -75,7 +75,7 @@ train:                                  # pipelines.models.training.TrainConfig;
   grad_clip: 1.0
   seed: ${seed}
   log_every: 10                         # steps per learning-curve row
-  eval_every: 200                       # steps per held-out evaluation (curve points)
+  eval_every: 300                       # steps per validation evaluation (curve points)
   checkpoint_every: 200                 # steps per checkpoint
   keep_checkpoints: 2
   resume: true
