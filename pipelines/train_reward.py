@@ -122,6 +122,7 @@ def agreement(model, cache, name: str, episodes: list, examples: Sequence, batch
     ok = said == truth
     direct = np.array([ex.direct for ex in examples])
     other = np.array([ex.pair == "other" for ex in examples])
+    swapped = np.array([ex.pair == "swapped" for ex in examples])
 
     def rate(mask) -> float | None:
         return round(float(ok[mask].mean()), 4) if mask.any() else None
@@ -131,8 +132,10 @@ def agreement(model, cache, name: str, episodes: list, examples: Sequence, batch
     return {"pairs": int(direct.sum()), "agreement": rate(direct), "after_agreement": rate(direct & truth),
             "before_agreement": rate(direct & ~truth), "said_holds_rate": round(float(said[direct].mean()), 4),
             "other_pairs": int(other.sum()), "other_agreement": rate(other), "all_agreement": rate(direct | other),
+            "swapped_pairs": int(swapped.sum()), "swapped_agreement": rate(swapped),
             "per_kind": {k: {"pairs": int((direct & (kinds == k)).sum()), "agreement": rate(direct & (kinds == k)),
-                             "other_agreement": rate(other & (kinds == k))} for k in sorted(set(kinds))},
+                             "other_agreement": rate(other & (kinds == k)),
+                             "swapped_agreement": rate(swapped & (kinds == k))} for k in sorted(set(kinds))},
             "per_task": {t: {"pairs": int((direct & (tasks == t)).sum()), "agreement": rate(direct & (tasks == t)),
                              "other_agreement": rate(other & (tasks == t))} for t in sorted(set(tasks))}}
 
@@ -187,6 +190,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         reward_examples,
         schedule_fields,
         sidecar_hash,
+        swapped_examples,
     )
     from pipelines.models.reward import RewardModel, apply_lora, build_tokenizer
     from pipelines.models.training import (
@@ -218,7 +222,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     train_eps = sets["train"]
     others = bool(rc.get("other_pairs", True))
     train_ex = reward_examples(train_eps, extended=bool(rc.extended), others=others)
-    evals = {name: reward_examples(eps, others=True) for name, eps in sets.items() if name != "train"}
+    swapped = str(rc.model.get("condition", "sentence")) == "sentence"  # counterfactual sentences need no pairs
+    if swapped and bool(rc.get("swapped_pairs", False)):
+        train_ex += swapped_examples(train_eps)
+    evals = {name: reward_examples(eps, others=True) + (swapped_examples(eps) if swapped else [])
+             for name, eps in sets.items() if name != "train"}
     log.info("reward: %s episodes, %d training pairs, eval pairs %s, loaded in %.1f s",
              {k: len(v) for k, v in sets.items()}, len(train_ex), {k: len(v) for k, v in evals.items()},
              time.perf_counter() - t0)
@@ -274,15 +282,17 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             if res.get("pairs"):
                 key = name.replace("/", "_")
                 out[f"{key}_agreement"] = res["agreement"] or 0.0
-                if res.get("other_agreement") is not None:
-                    out[f"{key}_other_agreement"] = res["other_agreement"]
+                for extra in ("other", "swapped"):
+                    if res.get(f"{extra}_agreement") is not None:
+                        out[f"{key}_{extra}_agreement"] = res[f"{extra}_agreement"]
         return out
 
     def loss_fn(m, batch):
         return m.loss(batch)
 
     base_fp = {"model": mcfg.to_dict(), "seed": int(cfg.seed), "data": sidecar_hash(demos), "foreign": foreign,
-               "rename": rename_p, "others": others, "sets": {k: len(v) for k, v in sets.items()},
+               "rename": rename_p, "others": others, "swapped": bool(rc.get("swapped_pairs", False)),
+               "sets": {k: len(v) for k, v in sets.items()},
                "more_suites": OmegaConf.to_container(rc.get("more_suites") or {}, resolve=True),
                "code": code_hash(*code_modules()), "extended": bool(rc.extended),
                "test_per_task": int(rc.test_per_task), "val_per_task": int(rc.get("val_per_task", 0))}
@@ -342,7 +352,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         if metrics.get(name, {}).get("pairs"):
             metrics["per_suite"].setdefault(suite, {})[name.split("/")[-1]] = {
                 k: metrics[name][k] for k in ("pairs", "agreement", "after_agreement", "before_agreement",
-                                              "other_pairs", "other_agreement", "all_agreement")}
+                                              "other_pairs", "other_agreement", "all_agreement",
+                                              "swapped_pairs", "swapped_agreement")}
     metrics["latency_ms_per_pair"] = _latency(model, evals.get("test_id", []))
     metrics["eval_seconds"] = round(time.perf_counter() - t1, 1)
     if metrics.get("test_id", {}).get("pairs"):

@@ -267,6 +267,57 @@ def reward_examples(episodes: Sequence[DemoEpisode], extended: bool = False,
     return out
 
 
+#: word swaps that move a place to another one ("the left peg" -> "the right peg", "top left" -> "bottom left")
+_PLACE_SWAPS = (("left", "right"), ("right", "left"), ("top", "bottom"), ("bottom", "top"))
+
+
+def swapped_examples(episodes: Sequence[DemoEpisode]) -> list[RewardExample]:
+    """Counterfactual sentences on the frames after each sub-goal (start: the boundary before it),
+    which do not hold: the moved object or the reference replaced by another object of the scene,
+    a place word swapped (left / right, top / bottom), or another angle. Only the sentence differs
+    from a pair that holds, so a model that ignores what the sentence says cannot tell them apart.
+    A swap that gives a sentence of the same episode is skipped (it may hold), and so are object
+    swaps of "back where it was" (an object that never moved is where it was).
+
+    >>> ep = DemoEpisode(index=0, task="t", level="L1", seed=1, length=30, keyframes=[0, 29],
+    ...                  sub_instructions=[{"text": "put the red block into the blue bowl", "kind": "put_in",
+    ...                                     "positive": "p", "negative": "n", "start": 0, "end": 30,
+    ...                                     "objects": ["red block", "blue bowl"]}],
+    ...                  objects=[{"description": d} for d in ("red block", "blue bowl", "green star")])
+    >>> sorted(e.text for e in swapped_examples([ep]))
+    ['put the green star into the blue bowl', 'put the red block into the green star']
+    """
+    out: list[RewardExample] = []
+    for e, ep in enumerate(episodes):
+        b = ep.boundaries
+        texts = {s.get("text", "") for s in ep.sub_instructions}
+        names = sorted({str(o.get("description")) for o in ep.objects if o.get("description")})
+        for i, s in enumerate(ep.sub_instructions):
+            text, objs = s.get("text", ""), list(s.get("objects") or [])
+            rng = np.random.default_rng([ep.seed, ep.index, i, 5])
+            cands: list[str] = []
+            for k, obj in enumerate(objs[:2]):
+                if k == 0 and s.get("kind") == "put_back":
+                    continue
+                others = [n for n in names if n not in objs]
+                if f"the {obj} " in f"{text} " and others:
+                    new = str(rng.choice(others))
+                    cands.append(f"{text} ".replace(f"the {obj} ", f"the {new} ", 1).strip())
+            words = text.split()
+            for j, w in enumerate(words):
+                for a, c in _PLACE_SWAPS:
+                    if w == a:
+                        cands.append(" ".join(words[:j] + [c] + words[j + 1:]))
+                if w.isdigit() and j + 1 < len(words) and words[j + 1] == "degrees":
+                    angles = [d for d in range(30, 181, 30) if abs(d - int(w)) >= 30]
+                    cands.append(" ".join(words[:j] + [str(rng.choice(angles))] + words[j + 1:]))
+            for t in dict.fromkeys(cands):
+                if t not in texts and t != text:
+                    # no assertion pair: the labels' pair is the original sentence's (condition: sentence only)
+                    out.append(RewardExample(e, i, b[i + 1], "", "", False, False, b[i], t, "swapped"))
+    return out
+
+
 # ------------------------------------------------------------------------------ batching
 @dataclass(frozen=True)
 class BucketSampler:
