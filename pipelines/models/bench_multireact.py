@@ -7,7 +7,8 @@
   precomputed as in the stages), the captioner at a typical (3) and the maximum number of key
   frames, the reward at its configured batch size;
 - inference latency: ``video_captioning`` on a demonstration video end to end (key frames from
-  the pixels, tower, greedy generation) and ``subgoal_reward`` on one image (tower included),
+  the pixels, tower, greedy generation) and ``sentence_reward`` on one (start, now) pair of images (tower
+  included),
   median of ``repeats``.
 
 Trained models (``models/captioner``, ``models/reward``) are used when present (generation
@@ -149,13 +150,13 @@ def bench_captioner(steps: int = 5, repeats: int = 5, tiny: bool = False) -> dic
 
 
 def bench_reward(steps: int = 5, repeats: int = 5, tiny: bool = False) -> dict[str, Any]:
-    """Reward training samples/s and subgoal_reward latency (one image, tower included)."""
-    from pipelines.models.reward import RewardConfig, RewardModel, build_tokenizer, subgoal_reward
+    """Reward training samples/s and sentence_reward latency (start and current image, tower included)."""
+    from pipelines.models.reward import RewardConfig, RewardModel, build_tokenizer, sentence_reward
 
     g = _group("reward")
     saved = ROOT / g["out_dir"]
     trained = (saved / "config.json").exists() and not tiny
-    texts = ["the red block is in the blue bowl", "the red block is not in the blue bowl"]
+    sentence = "put the red block into the blue bowl"
     if trained:
         model = RewardModel.from_pretrained(saved)
     else:
@@ -164,20 +165,24 @@ def bench_reward(steps: int = 5, repeats: int = 5, tiny: bool = False) -> dict[s
         if not tiny and not (ROOT / mc["vision_source"] / "config.json").exists():
             mc.update(vision_source="scratch", vision={})
         cfg = RewardConfig(**mc)
-        model = RewardModel(cfg, build_tokenizer(cfg, texts), root=ROOT)
+        model = RewardModel(cfg, build_tokenizer(cfg, [sentence, "not"]), root=ROOT)
     bs = int(g["train"]["batch_size"])
     h, w = model.config.image_size
+    frames = (model.config.frames,) if model.config.frames > 1 else ()
+    (pos,), (neg,) = model.assertions([sentence])
 
     def make():
-        return {"pixel_values": model.pixel_values(torch.rand(bs, 3, h, w)), "positive": [texts[0]] * bs,
-                "negative": [texts[1]] * bs, "holds": torch.arange(bs) % 2 == 0}
+        return {"pixel_values": model.pixel_values(torch.rand(bs, *frames, 3, h, w)), "positive": [pos] * bs,
+                "negative": [neg] * bs, "sentence": [sentence] * bs, "holds": torch.arange(bs) % 2 == 0}
 
     train = _timed_steps(model, make, steps)
-    img = (np.random.default_rng(0).random((h, w, 3)) * 255).astype(np.uint8)
-    subgoal_reward(img, texts[0], texts[1], 2, model=model)
-    latency = _median_ms(lambda: subgoal_reward(img, texts[0], texts[1], 2, model=model), repeats)
-    x = torch.rand(64, 3, h, w)
-    batched = _median_ms(lambda: model.judge(x, [texts[0]] * 64, [texts[1]] * 64), max(1, repeats // 2))
+    rng = np.random.default_rng(0)
+    start, img = ((rng.random((h, w, 3)) * 255).astype(np.uint8) for _ in range(2))
+    sentence_reward(start, img, sentence, 2, model=model)
+    latency = _median_ms(lambda: sentence_reward(start, img, sentence, 2, model=model), repeats)
+    x = torch.rand(64, *frames, 3, h, w)
+    batched = _median_ms(lambda: model.judge(x, [pos] * 64, [neg] * 64, sentences=[sentence] * 64),
+                         max(1, repeats // 2))
     return {"trained": trained, "batch_size": bs, "train_samples_per_s": train, "subgoal_reward_ms": latency,
             "judge_batch64_ms_per_image": round(batched / 64, 3),
             "parameters": int(sum(p.numel() for p in model.parameters()))}

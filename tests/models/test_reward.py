@@ -185,6 +185,24 @@ def test_other_pairs_stop_at_the_objects_previous_move():
 
 
 # ------------------------------------------------------------------------------ wiring
+def test_swapped_sentences_change_only_what_the_sentence_says():
+    from pipelines.models.demo_clips import swapped_examples
+
+    sub = {"text": "rotate the red letter R 90 degrees", "kind": "rotate", "positive": "p", "negative": "n",
+           "start": 0, "end": 40, "objects": ["red letter R"]}
+    back = {"text": "put the red letter R back where it was", "kind": "put_back", "positive": "p", "negative": "n",
+            "start": 40, "end": 100, "objects": ["red letter R"]}
+    ep = DemoEpisode(0, "t", "L1", 3, 100, [sub, back], [0, 99],
+                     objects=[{"description": "red letter R"}, {"description": "blue bowl"}])
+    ex = swapped_examples([ep])
+    rot = [e.text for e in ex if e.subgoal == 0]
+    assert "rotate the blue bowl 90 degrees" in rot
+    assert any(t.startswith("rotate the red letter R ") and t.endswith(" degrees") and " 90 " not in t for t in rot)
+    assert not any(e.subgoal == 1 for e in ex)   # "the blue bowl back where it was": it never left, so it may hold
+    assert all(not e.holds and (e.start, e.frame) == (ep.boundaries[e.subgoal], ep.boundaries[e.subgoal + 1])
+               for e in ex)
+
+
 def test_pooler_replaces_clip_vision_and_tower_is_frozen():
     m = tiny_model()
     assert isinstance(m.base.vision_model, TowerPooler)
@@ -241,6 +259,7 @@ def test_train_reward_stage_few_steps(tiny_demos, tmp_path):  # noqa: F811
     t = m["test_L1"]
     assert t["pairs"] == 8 and 0.0 <= t["agreement"] <= 1.0   # 1 + 1 + 2 sub-goals, before and after each
     assert t["other_pairs"] == 1 and t["other_agreement"] in (0.0, 1.0)  # same_shape's 2nd judged on its 1st move
+    assert t["swapped_pairs"] >= 4 and 0.0 <= t["swapped_agreement"] <= 1.0  # counterfactual sentences
     assert set(t["per_kind"]) >= {"put_in", "rotate"}
     assert m["ravens/test_L1"]["pairs"] == 8                   # the second suite's sets carry its prefix
     assert set(m["per_suite"]) == {"vima", "ravens"} and m["per_suite"]["ravens"]["test_L1"]["pairs"] == 8
