@@ -231,6 +231,7 @@ stages:
       - models/vision
       - data/demos
       - data/demos_heldout
+      - data/demos_ravens
     params:
       - reward
       - seed
