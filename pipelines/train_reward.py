@@ -174,7 +174,20 @@ def load_sets(rc: DictConfig) -> tuple[dict[str, list], dict[str, str]]:
         elif held is not None:
             log.warning("reward: %s does not exist: no out-of-distribution evaluation of %s (run the demos_heldout "
                         "stage)", held, suite)
+    _release_memory()  # decoding keeps whole videos for a while (GBs); only the boundary frames stay
     return sets, suite_of
+
+
+def _release_memory() -> None:
+    """Give freed heap memory back to the OS (glibc keeps it otherwise: RSS stayed at 7 GB after loading)."""
+    import ctypes
+    import gc
+
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc: nothing to trim
+        pass
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
