@@ -271,6 +271,17 @@ def test_train_reward_stage_few_steps(tiny_demos, tmp_path):  # noqa: F811
     assert back.config.frames == 2 and back.config.fuse_text
     img = np.zeros((*IMAGE, 3), np.uint8)
     assert sentence_reward(img, img, "put the red block into the blue bowl", 2, model=back) in (0.0, 0.5)
+    # MultiReAct's tool: any captioned sentence (none of these is in a plan), the loop's start frame passed
+    from types import SimpleNamespace
+
+    from pipelines.agents.multireact_tools import LearnedReward
+
+    env = SimpleNamespace(world=SimpleNamespace(render=lambda camera: img))
+    tool = LearnedReward(str(out))
+    caps = ["put the purple gizmo onto the moon", "rotate the red letter R 45 degrees"]
+    assert tool.reads_start and tool(env, 1, caps, start=np.full_like(img, 255)) in (0.0, 0.5)
+    with pytest.raises(ValueError, match="no sub-instruction"):
+        tool(env, 2, caps)
 
 
 def test_object_tags_enter_the_pooler_through_the_text_tower_embeddings():
