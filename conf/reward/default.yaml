@@ -24,8 +24,9 @@ test_per_task: 4                        # last N episodes (by seed) of every tas
 val_per_task: 2                         # the N episodes before those: validation (curve points, tuning), not trained on
 extended: true                          # also train on later boundaries (the sub-goal still holds) from the labels
 other_pairs: true                       # also train on earlier sub-goals' changes judged against a later sentence (no)
-swapped_pairs: true                     # also train on counterfactual sentences after each sub-goal (another object,
-                                        # place or angle: no); evaluated as swapped_agreement either way
+swapped_pairs: false                    # also train on counterfactual sentences after each sub-goal (another object,
+                                        # place or angle: no); evaluated as swapped_agreement either way. Off: with
+                                        # them (1,200 steps) the reward said "no" too often (vima val 0.63 vs 0.91)
 foreign_negatives: 0.25                 # share of training pairs given another episode's sentence whose object is
                                         # not in the scene (holds: no)
 rename_objects: 0.5                     # share of training batches whose texture / (non-base) shape names are permuted
