@@ -150,7 +150,7 @@ def load_demo_episodes(root: str | Path, camera: str = "top", keyframe_options: 
             wanted |= {min(max(b, 0), len(frames) - 1) for b in ep.boundaries}
         if keep == "all":
             wanted = set(range(len(frames)))
-        ep.frames = {i: frames[i] for i in sorted(wanted)}
+        ep.frames = {i: frames[i].copy() for i in sorted(wanted)}  # a copy: a view would keep the whole video
         out.append(ep)
     if len(out) != len(lines):
         raise ValueError(f"{root}: the sidecar lists {len(lines)} episodes, the videos hold {len(out)}")
