@@ -523,6 +523,12 @@ reward:
   demos_dir: data/demos/lerobot
   heldout_dir: data/demos_heldout/lerobot
   repo_id: local/vima_demos
+  suite: vima
+  more_suites:
+    ravens:
+      demos_dir: data/demos_ravens/lerobot
+      heldout_dir: null
+      repo_id: local/ravens_demos
   camera: top
   out_dir: models/reward
   headline: reports/metrics/reward.json
@@ -530,7 +536,10 @@ reward:
   curve: reports/curves/reward_learning_curve
   figure: reports/figures/reward_learning_curve.png
   test_per_task: 4
+  val_per_task: 2
   extended: true
+  other_pairs: true
+  swapped_pairs: false
   foreign_negatives: 0.25
   rename_objects: 0.5
   tag_heads:
@@ -565,9 +574,15 @@ reward:
     max_text_tokens: 32
     pair_weight: 1.0
     contrastive_weight: 0.5
+    frames: 2
+    change_cells: 16
+    condition: sentence
+    positive_template: '{}'
+    negative_template: not {}
+    fuse_text: true
   train:
-    max_steps: 2000
-    max_minutes: 5.0
+    max_steps: 1200
+    max_minutes: 10.0
     batch_size: 32
     lr: 0.001
     weight_decay: 0.01
@@ -577,7 +592,7 @@ reward:
     grad_clip: 1.0
     seed: 0
     log_every: 10
-    eval_every: 200
+    eval_every: 300
     checkpoint_every: 200
     keep_checkpoints: 2
     resume: true
