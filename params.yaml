@@ -594,7 +594,7 @@ reward:
     fuse_text: true
   train:
     max_steps: 1200
-    max_minutes: 10.0
+    max_minutes: 20.0
     batch_size: 32
     lr: 0.001
     weight_decay: 0.01
@@ -624,7 +624,7 @@ reward:
     - logit_scale
     train:
       max_steps: 100
-      max_minutes: 1.0
+      max_minutes: 5.0
       batch_size: 32
       lr: 0.0005
       weight_decay: 0.0

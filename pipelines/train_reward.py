@@ -213,6 +213,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         TrainConfig,
         Trainer,
         fingerprint,
+        phase_summary,
         trainable_summary,
     )
 
@@ -324,7 +325,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         model = trainer.unwrapped
         curve.extend(res.curve)
         steps_done = res.step
-        phases["base"] = _phase_summary(res, tc, trainer.world, model)
+        phases["base"] = phase_summary(res, tc, trainer.world, model)
     if ltc is not None:
         apply_lora(model, int(lc["r"]), int(lc["alpha"]), float(lc["dropout"]), tuple(lc["target_modules"]),
                    tuple(lc["train_modules"]))
@@ -339,7 +340,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             raise NonFiniteLossError(res.message)
         model = trainer.unwrapped
         curve.extend(res.curve)
-        phases["lora"] = _phase_summary(res, ltc, trainer.world, model)
+        phases["lora"] = phase_summary(res, ltc, trainer.world, model)
     if trainer is not None and not trainer.is_main:
         return {}
 
@@ -457,14 +458,6 @@ def code_modules() -> list:
     return [model_mod, demo_clips_mod, training_mod, vision_mod]
 
 
-def _phase_summary(res, tc, world: int, model) -> dict[str, Any]:
-    from pipelines.models.training import trainable_summary
-
-    return {"steps": res.step, "stopped_by": res.stopped_by, "minutes": round(res.elapsed_s / 60, 2),
-            "samples_per_s": round(res.step * tc.batch_size * world / max(res.elapsed_s, 1e-9), 2),
-            "processes": world, **trainable_summary(model)}
-
-
 def headline(cfg: DictConfig, metrics: dict):
     """``reward.agreement`` (with the simulator's ground truth, held-out frames of the training tasks),
     ``reward.ood_agreement`` (L2 / L3, their mean) and ``reward.<suite>_agreement`` for every further
@@ -479,7 +472,7 @@ def headline(cfg: DictConfig, metrics: dict):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return stage_main(run, argv, headline=headline)
+    return stage_main(run, argv, headline=headline, omp_wait_policy="ACTIVE")
 
 
 if __name__ == "__main__":

@@ -129,5 +129,5 @@ def test_training_stages_ask_for_the_active_openmp_policy_before_torch_loads():
     out = subprocess.run([sys.executable, "-c", code], env={**env, "OMP_WAIT_POLICY": "PASSIVE"},
                          capture_output=True, text=True, cwd=ROOT)
     assert "POLICY PASSIVE" in out.stdout, out.stderr[-1500:]
-    for stage in ("pretrain_vision", "train_gcmp", "train_actor"):
+    for stage in ("pretrain_vision", "train_gcmp", "train_actor", "train_reward"):
         assert 'omp_wait_policy="ACTIVE"' in (ROOT / "pipelines" / f"{stage}.py").read_text(), stage

@@ -68,7 +68,7 @@ model:                                  # pipelines.models.reward.RewardConfig
   fuse_text: true                       # the pooler also attends over the sentence's token states
 train:                                  # pipelines.models.training.TrainConfig; max_steps 0 skips the full training
   max_steps: 1200                       # optimizer steps: the budget (~0.23 CPU-s each here; vima + ravens demos)
-  max_minutes: 10.0                     # safety cap only (a run it stops is reported as stopped_by max_minutes)
+  max_minutes: 20.0                     # safety cap only (~3x the quiet time); when it binds the run says CUT SHORT
   batch_size: 32                        # frames per process per step
   lr: 1.0e-3                            # AdamW peak learning rate
   weight_decay: 0.01
@@ -93,7 +93,7 @@ lora:                                   # peft LoRA on CLIP's attention (paper p
   train_modules: [visual_projection, text_projection, logit_scale]  # trained beside LoRA
   train:                                # TrainConfig of the LoRA phase
     max_steps: 100
-    max_minutes: 1.0
+    max_minutes: 5.0                    # safety cap only
     batch_size: 32
     lr: 5.0e-4
     weight_decay: 0.0

@@ -682,6 +682,12 @@ def _set_rng_state(s: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(s["cuda"])
 
 
+def phase_summary(result: TrainResult, config: TrainConfig, world: int, model: torch.nn.Module) -> dict[str, Any]:
+    """The metrics entry of one training phase, the same in every stage: :meth:`TrainResult.summary`
+    (steps of the budget, how it stopped, ``cut_short``, minutes, samples/s) plus parameter counts."""
+    return {**result.summary(config, world), **trainable_summary(model)}
+
+
 def trainable_summary(model: torch.nn.Module) -> dict[str, int]:
     """Parameter counts: total and trainable."""
     total = sum(p.numel() for p in model.parameters())
