@@ -201,6 +201,7 @@ stages:
       - models/vision
       - data/demos
       - data/demos_heldout
+      - data/demos_ravens
     params:
       - captioner
       - seed

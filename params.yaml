@@ -424,6 +424,10 @@ captioner:
   demos_dir: data/demos/lerobot
   heldout_dir: data/demos_heldout/lerobot
   repo_id: local/vima_demos
+  ravens_dir: data/demos_ravens/lerobot
+  ravens_repo_id: local/ravens_demos
+  copy_suites:
+  - vima
   camera: top
   out_dir: models/captioner
   headline: reports/metrics/captioner.json
@@ -441,7 +445,7 @@ captioner:
   samples: 5
   target_sub_instruction_accuracy: 0.9
   model:
-    frames: 6
+    frames: 8
     image_size:
     - 128
     - 256
@@ -462,6 +466,8 @@ captioner:
       attention_probs_dropout_prob: 0.1
       max_position_embeddings: 128
     tie_embeddings: true
+    slots: true
+    change_threshold: 0.1
     tokenizer: words
     max_new_tokens: 80
     frame_deltas: true
@@ -499,8 +505,10 @@ captioner:
     - value
     train_modules:
     - image_encoder.reduce
+    - image_encoder.role
     - visual_projection
     - img_temporal_embedding
+    - pointer
     train:
       max_steps: 1000
       max_minutes: 2.0

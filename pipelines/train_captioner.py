@@ -32,7 +32,7 @@ Example:
     >>> from pipelines.config import compose
     >>> cfg = with_group(compose(), "captioner")
     >>> model_config(cfg).frames, cfg.captioner.out_dir
-    (6, 'models/captioner')
+    (8, 'models/captioner')
 """
 
 from __future__ import annotations
@@ -91,15 +91,16 @@ class FrameStore:
         return (self.model.video_inputs(x) if self.model.caches_features else self.model.pixel_values(x))[0]
 
 
-def decode_set(model, store: FrameStore, name: str, episodes: list, batch_size: int) -> list[list[str]]:
-    """Greedy sub-instructions of every episode of one evaluation set."""
+def decode_set(model, store: FrameStore, name: str, episodes: list, batch_size: int) -> list:
+    """Greedy outputs of every episode of one evaluation set: sub-instruction lists, or with a slot
+    model :class:`~pipelines.models.captioner.SlotCaption` objects (render with ``.text()``)."""
     import torch
 
     from pipelines.models.captioner import parse_caption, select_frames
 
     c = model.config
     frames = [select_frames(ep.keyframes, c.frames, pad=c.pad_frames) for ep in episodes]
-    out: list[list[str] | None] = [None] * len(episodes)
+    out: list = [None] * len(episodes)
     by_len: dict[int, list[int]] = defaultdict(list)  # one batch holds videos of one length
     for i, f in enumerate(frames):
         by_len[len(f)].append(i)
@@ -107,20 +108,65 @@ def decode_set(model, store: FrameStore, name: str, episodes: list, batch_size: 
         for s in range(0, len(ix), batch_size):
             part = ix[s:s + batch_size]
             pv = torch.stack([store.video(name, i, frames[i]) for i in part])
-            for i, t in zip(part, model.generate(pv), strict=True):
-                out[i] = parse_caption(t)
-    return out  # type: ignore[return-value]
+            got = model.decode_slots(pv) if c.slots else [parse_caption(t) for t in model.generate(pv)]
+            for i, t in zip(part, got, strict=True):
+                out[i] = t
+    return out
+
+
+def slot_naming(model, outputs: list, episodes: list, known: dict) -> dict[str, Any]:
+    """How often the tower names each sub-goal's objects right in the slot that shows them (texture,
+    shape, both; moved object and base apart): the bound the tags put on the captions."""
+    from pipelines.models.captioner import select_frames
+    from pipelines.models.demo_clips import subgoal_names, subgoal_transitions
+
+    c = model.config
+    hits: dict[str, list[float]] = defaultdict(list)
+    for out, ep in zip(outputs, episodes, strict=True):
+        frames = select_frames(ep.keyframes, c.frames, pad=c.pad_frames)
+        ts = subgoal_transitions(frames, [int(s["end"]) - 1 for s in ep.sub_instructions])
+        for sub, t in zip(ep.sub_instructions, ts, strict=True):
+            for r, nm in enumerate(subgoal_names(ep, sub, known)):
+                if nm is None or 2 * t + r >= len(out.names):
+                    continue
+                got = out.names[2 * t + r]
+                role = ("moved", "base")[r]
+                for part, k in (("texture", 0), ("shape", 1)):
+                    if nm[k]:
+                        hits[f"{role}_{part}"].append(float(got[k] == nm[k]))
+                if nm[0] and nm[1]:
+                    hits[f"{role}_both"].append(float(got == nm))
+    return {k: {"accuracy": round(float(np.mean(v)), 4), "n": len(v)} for k, v in sorted(hits.items())}
 
 
 def evaluate_set(model, store: FrameStore, name: str, episodes: list, batch_size: int,
-                 samples: int = 0) -> dict[str, Any]:
-    """Caption metrics of one set, overall and per task (+ a few samples)."""
-    from pipelines.models.captioner import caption_metrics
+                 samples: int = 0, known: dict | None = None) -> dict[str, Any]:
+    """Caption metrics of one set, overall and per task (+ a few samples). With a slot model and the
+    tower's names of the sidecar classes (``known``), also the captions with the names taken from the
+    labels instead of the tower's tags (``oracle_names``: what the decoder gets right when the tags are
+    perfect) and how often the tags name the right objects (``slot_naming``)."""
+    from pipelines.models.captioner import caption_metrics, parse_caption, select_frames
+    from pipelines.models.demo_clips import oracle_slot_names
 
-    preds = decode_set(model, store, name, episodes, batch_size)
+    outputs = decode_set(model, store, name, episodes, batch_size)
     refs = [ep.texts for ep in episodes]
+    extra: dict[str, Any] = {}
+    if model.config.slots:
+        preds = [parse_caption(o.text()) for o in outputs]
+        if known is not None:
+            c = model.config
+            oracle = [parse_caption(o.text(oracle_slot_names(ep, select_frames(ep.keyframes, c.frames,
+                                                                                pad=c.pad_frames), known)))
+                      for o, ep in zip(outputs, episodes, strict=True)]
+            m = caption_metrics(oracle, refs)
+            extra["oracle_names"] = {k: round(m[k], 4) for k in ("sub_instruction_accuracy", "object_accuracy",
+                                                                 "exact_match")}
+            extra["slot_naming"] = slot_naming(model, outputs, episodes, known)
+    else:
+        preds = outputs
     res: dict[str, Any] = {k: (round(v, 4) if isinstance(v, float) else v)
                            for k, v in caption_metrics(preds, refs).items()}
+    res.update(extra)
     by_task: dict[str, list[int]] = defaultdict(list)
     for i, ep in enumerate(episodes):
         by_task[ep.task].append(i)
@@ -149,6 +195,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
     from pipelines.datasets.scenes import staged_output, write_json
     from pipelines.models.captioner import (
+        POINTER_WORDS,
+        SLOT_MODULES,
         Captioner,
         Renamer,
         apply_lora,
@@ -165,7 +213,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         renamable_classes,
         schedule_fields,
         sidecar_hash,
+        slot_caption_targets,
         split_by_task,
+        tower_names,
     )
     from pipelines.models.training import (
         EpochSampler,
@@ -194,6 +244,17 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     demos = _abs(cc.demos_dir)
     episodes = load_demo_episodes(demos, cc.camera, mcfg.keyframes, cc.repo_id, keep="keyframes")
     train_eps, test_eps = split_by_task(episodes, int(cc.test_per_task))
+    ravens = _abs(cc.ravens_dir) if cc.get("ravens_dir") else None
+    ravens_test: list = []
+    suites = ["vima"] * len(train_eps)   # suite of every training episode
+    if ravens is not None and (ravens / "meta" / "info.json").exists():  # the ravens suite: trained on too
+        r_train, ravens_test = split_by_task(load_demo_episodes(ravens, cc.camera, mcfg.keyframes,
+                                                                cc.ravens_repo_id, keep="keyframes"),
+                                             int(cc.test_per_task))
+        suites += ["ravens"] * len(r_train)
+        train_eps = train_eps + r_train
+    elif ravens is not None:
+        log.warning("captioner: %s does not exist: no ravens training or evaluation (run demos_ravens)", ravens)
     mcfg = model_config(cfg, train_eps)  # object tags named from the training episodes
     sets: dict[str, list] = {"train": train_eps, "test_id": test_eps}
     held = _abs(cc.heldout_dir) if cc.get("heldout_dir") else None
@@ -202,12 +263,25 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             sets.setdefault(f"test_{ep.level}", []).append(ep)
     elif held is not None:
         log.warning("captioner: %s does not exist: no held-out-object evaluation (run the demos_heldout stage)", held)
+    if ravens_test:
+        sets["test_ravens"] = ravens_test
     log.info("captioner: %s episodes loaded in %.1f s", {k: len(v) for k, v in sets.items()}, time.perf_counter() - t0)
 
     # -- model
+    examples = caption_examples(train_eps, clips=bool(cc.clips))
+    k = mcfg.frames
+    example_frames = [select_frames(ex.frames, k, pad=mcfg.pad_frames) for ex in examples]
+    known = tower_names(_abs(mcfg.vision_source), mcfg.tags) if mcfg.slots else None
+    # training captions: with slots the objects' names become pointer words ([TEX] [SHP]) + their slots, in
+    # the suites whose objects the tower was pretrained on (copy_suites); elsewhere the decoder names them
+    copy = set(cc.get("copy_suites") or [])
+    targets = [slot_caption_targets(train_eps[ex.episode], ex.subgoals, f, known)
+               if mcfg.slots and suites[ex.episode] in copy else (list(ex.texts), [])
+               for ex, f in zip(examples, example_frames, strict=True)]
     if mcfg.tokenizer == "words":
         tags = [t for names in mcfg.tags.values() for t in names]  # tag words must be in the vocabulary
-        tok = build_word_tokenizer([format_caption(ep.texts) for ep in train_eps] + tags)
+        tok = build_word_tokenizer([format_caption(ep.texts) for ep in train_eps] + tags
+                                   + [format_caption(t) for t, _ in targets] + list(POINTER_WORDS))
     else:
         from transformers import AutoTokenizer
 
@@ -215,9 +289,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     torch.manual_seed(int(cfg.seed))
     model = Captioner(mcfg, tok, root=ROOT)
     store = FrameStore(model, sets, int(cc.eval_batch_size))
-    examples = caption_examples(train_eps, clips=bool(cc.clips))
-    k = mcfg.frames
-    example_frames = [select_frames(ex.frames, k, pad=mcfg.pad_frames) for ex in examples]
     log.info("captioner: %d training examples (%d episodes), vocabulary %d, %d image tokens", len(examples),
              len(train_eps), len(tok), model.image_tokens)
     eval_n = cc.get("eval_episodes")
@@ -236,7 +307,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         def batch_fn(step: int, rank: int, world: int):
             idx = sampler(config).indices(step, rank, world)
             pv = torch.stack([store.video("train", examples[i].episode, example_frames[i]) for i in idx])
-            texts = [format_caption(examples[i].texts) for i in idx]
+            texts = [format_caption(targets[i][0]) for i in idx]
             batch: dict[str, Any] = {}
             rng = np.random.default_rng([config.seed, step, rank, 13])
             if renamers and rng.random() < rename_p:  # counterfactual object names (captions and tags alike)
@@ -245,7 +316,17 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                     perm = r.permutation(rng)
                     texts = [r.apply(t, perm)[0] for t in texts]
                     batch["renaming"][head] = r.apply("", perm)[1]
-            return {**batch, "pixel_values": pv, **model.encode_texts(texts)}
+            enc = model.encode_texts(texts)
+            if mcfg.slots:  # the slot of every pointer word, in order (renaming keeps the pointer words)
+                plabels = torch.full_like(enc["input_ids"], -100)
+                is_ptr = torch.isin(enc["input_ids"], torch.tensor(model.pointer_ids))
+                for row, i in enumerate(idx):
+                    pos = is_ptr[row].nonzero()[:, 0]
+                    if len(pos) != len(targets[i][1]):
+                        raise ValueError(f"captioner: {len(pos)} pointer words for {len(targets[i][1])} slots")
+                    plabels[row, pos] = torch.tensor(targets[i][1], dtype=torch.long)
+                batch["pointer_labels"] = plabels
+            return {**batch, "pixel_values": pv, **enc}
         return batch_fn
 
     def eval_fn(m, step):
@@ -258,7 +339,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     def loss_fn(m, batch):
         return m.loss(batch)
 
-    base_fp = {"model": mcfg.to_dict(), "seed": int(cfg.seed), "data": sidecar_hash(demos), "rename": rename_p,
+    base_fp = {"model": mcfg.to_dict(), "seed": int(cfg.seed), "rename": rename_p,
+               "data": sidecar_hash(demos) + (sidecar_hash(ravens) if ravens_test else ""),
                "code": code_hash(*code_modules()), "clips": bool(cc.clips),
                "test_per_task": int(cc.test_per_task)}
     ckpt = _abs(cc.checkpoint_dir)
@@ -278,8 +360,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         steps_done = res.step
         phases["base"] = _phase_summary(res, tc, trainer.world, model)
     if ltc is not None:
+        train_modules = tuple(t for t in lc["train_modules"] if mcfg.slots or t not in SLOT_MODULES)
         apply_lora(model, int(lc["r"]), int(lc["alpha"]), float(lc["dropout"]), tuple(lc["target_modules"]),
-                   tuple(lc["train_modules"]))
+                   train_modules)
         fp = fingerprint({**base_fp, "base": phases.get("base", {}).get("fingerprint_steps"),
                           "base_train": schedule_fields(tc) if tc else None,
                           "lora": {k2: v for k2, v in lc.items() if k2 != "train"},
@@ -310,8 +393,13 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     for name, eps in sets.items():
         if name == "train" or not eps:
             continue
-        metrics[name] = evaluate_set(model, store, name, eps, int(cc.eval_batch_size), n_samples)
+        metrics[name] = evaluate_set(model, store, name, eps, int(cc.eval_batch_size), n_samples, known)
     metrics["eval_seconds"] = round(time.perf_counter() - t1, 1)
+    metrics["per_suite"] = {suite: {"set": key, "sub_instruction_accuracy": metrics[key]["sub_instruction_accuracy"],
+                                    "object_accuracy": metrics[key]["object_accuracy"],
+                                    "episodes": metrics[key]["episodes"]}
+                            for suite, key in (("vima", "test_id"), ("ravens", "test_ravens"))
+                            if metrics.get(key, {}).get("episodes")}
     if "test_id" in metrics and metrics["test_id"]["episodes"]:
         for key in ("sub_instruction_accuracy", "exact_match", "token_f1", "bleu4"):
             metrics[f"test_id_{key}"] = metrics["test_id"][key]
@@ -391,7 +479,8 @@ def headline(cfg: DictConfig, metrics: dict):
     return Headline(cfg.captioner.get("headline"), "captioner",
                     {"sub_acc": rnd(test.get("sub_instruction_accuracy")),
                      "exact_match": rnd(test.get("exact_match")),
-                     "ood_sub_acc": rnd(float(np.mean(ood))) if ood else None})
+                     "ood_sub_acc": rnd(float(np.mean(ood))) if ood else None,
+                     "ravens_sub_acc": rnd((metrics.get("test_ravens") or {}).get("sub_instruction_accuracy"))})
 
 
 def main(argv: Sequence[str] | None = None) -> int:

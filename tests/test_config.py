@@ -88,7 +88,7 @@ def test_model_configs_of_every_experiment_validate(experiment):
     cfg = compose([] if experiment == "default" else [f"experiment={experiment}"])
     gm = train_gcmp.model_config(cfg)
     assert gm.answer_format == ("text" if experiment == "paper" else "location")
-    assert train_captioner.model_config(cfg).frames == 6
+    assert train_captioner.model_config(cfg).frames == (6 if experiment == "paper" else 8)  # 8: hanoi has 7 moves
     assert train_reward.model_config(cfg).image_size == (128, 256)
     phases = [cfg.pretrain_vision.train, cfg.gcmp.simple.train, cfg.gcmp.adapt.train, cfg.captioner.train,
               cfg.captioner.lora.train, cfg.reward.train, cfg.reward.lora.train]

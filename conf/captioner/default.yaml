@@ -11,6 +11,12 @@
 demos_dir: ${demos.out_dir}/lerobot     # input: the demos stage's LeRobot dataset (train + held-out episodes)
 heldout_dir: data/demos_heldout/lerobot # input: demos at other levels (stage demos_heldout: L2, L3); skipped if absent
 repo_id: ${demos.repo_id}               # LeRobot repo id stored in both datasets
+ravens_dir: data/demos_ravens/lerobot   # input: the ravens suite's demos (stage demos_ravens), trained on beside vima's
+                                        # and evaluated apart (set test_ravens); skipped if absent (null = never)
+ravens_repo_id: local/ravens_demos      # LeRobot repo id stored in that dataset
+copy_suites: [vima]                     # model.slots: suites whose object names the decoder copies from the tower's tags
+                                        # (pointer words); elsewhere it writes them: the tower was pretrained on vima
+                                        # scenes, has no class for most ravens shapes and names 25% of their colours right
 camera: top                             # which camera's video the captioner reads (top | front)
 out_dir: models/captioner               # config.json, tokenizer/, model.safetensors, adapter/, metrics.json (rewritten)
 headline: reports/metrics/captioner.json     # three numbers dvc.yaml declares as metrics (detail: out_dir/metrics.json)
@@ -28,7 +34,8 @@ rename_objects: 0.5                     # share of training batches whose textur
 samples: 5                              # predicted vs reference captions written to metrics.json per set
 target_sub_instruction_accuracy: 0.9    # the issue's target on test_id (reported, never lowered)
 model:                                  # pipelines.models.captioner.CaptionerConfig
-  frames: 6                             # key frames per video (GIT num_image_with_embedding); 5 moves + the start
+  frames: 8                             # key frames per video (GIT num_image_with_embedding); 7 moves + the start
+                                        # (towers of hanoi: 7 sub-goals)
   image_size: [128, 256]                # (H, W) of the demo frames
   vision_source: models/vision          # models/vision (the pretrain_vision stage's tower) | git (paper) | scratch
   select_cells: 20                      # image tokens per frame: the pooled cells most likely showing an object now or in
@@ -46,6 +53,10 @@ model:                                  # pipelines.models.captioner.CaptionerCo
     attention_probs_dropout_prob: 0.1
     max_position_embeddings: 128        # caption tokens (the longest list here is ~60 words)
   tie_embeddings: true                  # GIT's output layer shares the word embeddings (object tags can be copied out)
+  slots: true                           # per key frame two object slots (what moved since the previous one, what it now
+                                        # rests on: the changed cells with the tower's tags) and a pointer: the decoder
+                                        # writes [TEX] / [SHP] + a slot, replaced by that slot's tag words
+  change_threshold: 0.1                 # slots: mean abs pixel change (0-1) of a cell at which it counts as changed
   tokenizer: words                      # words (case-preserving word level, trained on the training captions) | path / hub id
   max_new_tokens: 80                    # generation limit
   frame_deltas: true                    # join each frame's tower features with their change since the previous frame
@@ -80,7 +91,8 @@ lora:                                   # phase `lora`: peft LoRA on the text de
   alpha: 16                             # LoRA scaling numerator (scale = alpha / r)
   dropout: 0.05
   target_modules: [query, value]        # GIT text attention projections (the tower's attention is not touched)
-  train_modules: [image_encoder.reduce, visual_projection, img_temporal_embedding]  # trained beside LoRA
+  train_modules: [image_encoder.reduce, image_encoder.role, visual_projection, img_temporal_embedding, pointer]
+                                        # trained beside LoRA (reduce matches reduce_slot too)
   train:                                # TrainConfig of the LoRA phase
     max_steps: 1000
     max_minutes: 2.0

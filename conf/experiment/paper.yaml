@@ -44,8 +44,10 @@ captioner:
     vision_source: git
     tokenizer: microsoft/git-base-vatex
     frames: 6
+    slots: false                     # slots read our tower's tags; GIT's CLIP encoder has none
   train: {max_steps: 0}              # no base phase: the checkpoint is frozen
   lora:
+    train_modules: [visual_projection, img_temporal_embedding]   # GIT's own image side (no tower projector)
     train: {max_steps: 3000, max_minutes: null, batch_size: 16, lr: 1.0e-4, threads: null}
 reward:
   model:

@@ -119,6 +119,8 @@ def bench_captioner(steps: int = 5, repeats: int = 5, tiny: bool = False) -> dic
         mc = dict(g["model"], **(dict(TINY, git=TINY_GIT, max_new_tokens=8) if tiny else {}))
         if not tiny and not (ROOT / mc["vision_source"] / "config.json").exists():
             mc.update(vision_source="scratch", vision={})
+        if not mc.get("tags"):   # object slots copy tag words: without trained tags, no slots
+            mc["slots"] = False
         model = Captioner(CaptionerConfig(**mc), build_word_tokenizer(["put the red block into the blue bowl"]),
                           root=ROOT)
     bs = int(g["train"]["batch_size"])
@@ -163,6 +165,8 @@ def bench_reward(steps: int = 5, repeats: int = 5, tiny: bool = False) -> dict[s
                                  if tiny else {}))
         if not tiny and not (ROOT / mc["vision_source"] / "config.json").exists():
             mc.update(vision_source="scratch", vision={})
+        if not mc.get("tags"):   # object slots copy tag words: without trained tags, no slots
+            mc["slots"] = False
         cfg = RewardConfig(**mc)
         model = RewardModel(cfg, build_tokenizer(cfg, texts), root=ROOT)
     bs = int(g["train"]["batch_size"])

@@ -31,6 +31,20 @@ decoder's attention (``query``, ``value``).
   (phase ``base``), then LoRA on its attention with the image side (projector, visual
   projection, temporal embeddings) (phase ``lora``) - the paper's recipe in miniature.
 
+Object slots (``slots``, the default profile): naming the object that moved is what a caption
+most often gets wrong, so each frame also gets two *slot* tokens built from what changed since
+the previous key frame (:func:`slot_evidence`): the *moved* object (the changed cells of the
+previous frame that are empty now: the object alone, before it was picked) and its *base* (what
+the changed cells that are occupied now showed before: the bowl it went into), each with the
+tower's texture / shape probabilities pooled over those cells, mean features, colour and
+position. The decoder writes the pointer words ``[TEX]`` / ``[SHP]`` where a name goes and a
+pointer head (query: the text position, key: a slot token, both at GIT's last layer) picks the
+slot; :class:`SlotCaption` replaces each pointer word by the words of that slot's tag (its
+argmax class), so a name is copied, never guessed from the scene. Training targets come from
+the labels (:func:`pipelines.models.demo_clips.slot_caption_targets`). The pixels' change is
+measured on a cached 12-channel colour signature per cell (:func:`pixel_signature`), not on the
+tower's contextual features.
+
 Which frames: :func:`keyframe_indices` finds, from the pixels alone, the frames at which the
 scene rests between actions (the tool returns out of view after every pick-and-place: runs of
 near-identical frames), plus the first and the last frame; :func:`select_frames` keeps
@@ -309,6 +323,8 @@ class CaptionerConfig:
     keyframes: dict[str, Any] = field(default_factory=dict)  # keyframe_indices options
     tags: dict[str, list[str]] = field(default_factory=dict)  # tower head -> class names as words (object tags)
     tie_embeddings: bool = True                # GIT's output layer shares the word embeddings (tags are copyable)
+    slots: bool = False                        # object slots per key frame (moved / base) + a pointer that copies names
+    change_threshold: float = 0.1              # slots: mean abs pixel change (0-1) at which a cell counts as changed
 
     def __post_init__(self) -> None:
         self.image_size = tuple(int(v) for v in self.image_size)  # type: ignore[assignment]
@@ -321,6 +337,10 @@ class CaptionerConfig:
             raise ValueError("captioner: vision_source 'git' needs a published GIT checkpoint in git_source")
         if self.cell_dim < 1 or self.max_new_tokens < 1 or self.select_cells < 0:
             raise ValueError("captioner: cell_dim and max_new_tokens must be >= 1")
+        if self.slots and (self.git_source != "config" or not self.select_cells or not self.frame_deltas):
+            raise ValueError("captioner.slots need the tower (git_source config), select_cells > 0 and frame_deltas")
+        if self.change_threshold <= 0:
+            raise ValueError(f"captioner.change_threshold must be > 0, got {self.change_threshold}")
         bad = sorted(set(self.keyframes) - {"rest_threshold", "min_rest", "motion_threshold", "min_gap", "stride"})
         if bad:
             raise ValueError(f"captioner.keyframes: unknown options {bad}")
@@ -351,10 +371,10 @@ def objectness(tower: nn.Module, cells: torch.Tensor, deltas: bool = False) -> t
         head = dense["kind"] if "kind" in dense else next(iter(dense.values()))
         score = 1 - head(cells[..., :dim]).softmax(-1)[..., 0]
         if deltas:
-            score = torch.maximum(score, 1 - head(cells[..., :dim] - cells[..., dim:]).softmax(-1)[..., 0])
+            score = torch.maximum(score, 1 - head(cells[..., :dim] - cells[..., dim:2 * dim]).softmax(-1)[..., 0])
         return score
     if deltas:
-        return cells[..., dim:].norm(dim=-1)
+        return cells[..., dim:2 * dim].norm(dim=-1)
     return torch.zeros(cells.shape[:2], device=cells.device)
 
 
@@ -375,6 +395,89 @@ def select_cells(tower: nn.Module, x: torch.Tensor, select: int, pool: int = 1, 
     return cells.gather(1, idx[..., None].expand(-1, -1, cells.shape[-1])), idx, (ph, pw)
 
 
+# ------------------------------------------------------------------------------ object slots
+#: slot roles per key frame: the object that moved since the previous key frame, what it now rests on
+SLOT_ROLES = ("moved", "base")
+#: pointer words of slot captions: a slot's texture words, its shape words (copied from the tower's tags)
+POINTER_WORDS = ("[TEX]", "[SHP]")
+PIXEL_BLOCKS = 2   # pixel signature of a tower cell: mean colour of 2 x 2 sub-blocks (12 channels)
+
+
+def pixel_signature(images: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
+    """(B, 12, gh, gw): each tower cell's mean colour over 2 x 2 sub-blocks of images (B, 3, H, W) in [0, 1]
+    (cheap to cache; the change between two key frames is measured on it, not on the contextual features)."""
+    gh, gw = grid
+    x = F.adaptive_avg_pool2d(images, (PIXEL_BLOCKS * gh, PIXEL_BLOCKS * gw))
+    return F.pixel_unshuffle(x, PIXEL_BLOCKS)
+
+
+@torch.no_grad()
+def slot_evidence(tower: nn.Module, x: torch.Tensor, tag_heads: Sequence[str], threshold: float
+                  ) -> dict[str, torch.Tensor]:
+    """Where and what changed between the previous key frame (a) and this one (b), per slot role.
+
+    ``x`` (B, 2 dim + 13, gh, gw): the frame's tower features, their change since frame a, the cells'
+    pixel change and pixel signature (:meth:`Captioner.video_inputs`). A cell changed by ``w`` = pixel
+    change / ``threshold`` (clipped to 1); with the tower's foreground probability in a and b
+    (``kind`` head):
+
+    - *moved*: what the changed cells showed in a where nothing is left in b - the object, alone, where
+      it stood before it was picked (measured: in b it sits in or on its base, and the tower's tags of
+      those cells name the base); when no such cell exists (a rotation in place), the changed cells of b;
+    - *base*: what the changed cells showed in a where something is in b - what the object now covers
+      (the bowl it was put into; the object itself for a rotation; nothing for a move to free table).
+
+    Returns (slots = 2 roles): ``probs`` {head: (B, 2, classes)} weighted mean of the tower's class
+    probabilities (background removed, renormalised; zero when nothing changed), ``mass`` (B, 2)
+    changed cells per role, ``features`` (B, 2, 2 dim + 12): mean features in a and b, mean colour in
+    a and b, weighted centroids (row, col in [0, 1]) in a and b, log(1 + mass) in a and b.
+    """
+    dim = tower.dim
+    _, _, gh, gw = x.shape
+    cells = x.flatten(2).transpose(1, 2)                                   # (B, N, C)
+    fb = cells[..., :dim]
+    fa = fb - cells[..., dim:2 * dim]
+    w = (cells[..., 2 * dim] / threshold).clamp(0, 1)
+    sig_b = cells[..., 2 * dim + 1:2 * dim + 13]
+    sig_a = sig_b - cells[..., 2 * dim + 13:2 * dim + 25]
+    col_a, col_b = (sig.reshape(*sig.shape[:2], 3, -1).mean(-1) for sig in (sig_a, sig_b))  # (B, N, 3)
+    dense = tower.dense
+    head = dense["kind"] if "kind" in dense else next(iter(dense.values()))
+    fg_a, fg_b = 1 - head(fa).softmax(-1)[..., 0], 1 - head(fb).softmax(-1)[..., 0]
+    source = w * fg_a * (1 - fg_b)
+    in_place = (source.sum(-1, keepdim=True) < 1.0).float()                 # nothing left behind: use b
+    moved_a, moved_b = source * (1 - in_place), w * fg_b * in_place
+    base = w * fg_a * fg_b
+    rows = torch.arange(gh, device=x.device).repeat_interleave(gw).float() / max(gh - 1, 1)
+    cols = torch.arange(gw, device=x.device).repeat(gh).float() / max(gw - 1, 1)
+    pa = {h: dense[h](fa).softmax(-1) for h in tag_heads}
+    pb = {h: dense[h](fb).softmax(-1) for h in tag_heads}
+
+    def wmean(weight, f):
+        return (weight[..., None] * f).sum(1) / weight.sum(-1, keepdim=True).clamp_min(1e-6)
+
+    feats, masses, probs = [], [], {h: [] for h in tag_heads}
+    for w_a, w_b in ((moved_a, moved_b), (base, base)):
+        m_a, m_b = w_a.sum(-1, keepdim=True), w_b.sum(-1, keepdim=True)
+        rc = [torch.stack([(wt * rows).sum(-1), (wt * cols).sum(-1)], -1) / wt.sum(-1, keepdim=True).clamp_min(1e-6)
+              for wt in (w_a, w_b)]
+        feats.append(torch.cat([wmean(w_a, fa), wmean(w_b, fb), wmean(w_a, col_a), wmean(w_b, col_b), *rc,
+                                torch.log1p(m_a), torch.log1p(m_b)], -1))
+        if w_a is base:   # the base as it was before the object covered it
+            masses.append(base.sum(-1))
+            for h in tag_heads:
+                probs[h].append((base[..., None] * pa[h]).sum(1))
+        else:
+            masses.append((m_a + m_b)[..., 0])
+            for h in tag_heads:
+                probs[h].append((moved_a[..., None] * pa[h]).sum(1) + (moved_b[..., None] * pb[h]).sum(1))
+    out_probs = {}
+    for h in tag_heads:
+        p = torch.stack(probs[h], 1)
+        p[..., 0] = 0.0
+        out_probs[h] = p / p.sum(-1, keepdim=True).clamp_min(1e-6)
+    return {"probs": out_probs, "mass": torch.stack(masses, 1), "features": torch.stack(feats, 1)}
+
 class TowerFrameEncoder(nn.Module):
     """Stands in for GIT's image encoder: frozen tower cells -> image tokens, in one of two ways.
 
@@ -393,10 +496,12 @@ class TowerFrameEncoder(nn.Module):
     """
 
     def __init__(self, tower: nn.Module, cell_dim: int, merge: tuple[int, int], deltas: bool = False,
-                 select: int = 0, pool: int = 1, tag_heads: Sequence[str] = ()):
+                 select: int = 0, pool: int = 1, tag_heads: Sequence[str] = (), slots: bool = False,
+                 change_threshold: float = 0.1):
         super().__init__()
         self.tower = tower
         self.deltas = deltas
+        self.slots, self.change_threshold = bool(slots), float(change_threshold)
         self.select, self.pool = int(select), int(pool)
         dense = getattr(tower, "dense", {})
         missing = [h for h in tag_heads if h not in dense]
@@ -417,7 +522,10 @@ class TowerFrameEncoder(nn.Module):
         if self.select > ph * pw:
             raise ValueError(f"captioner.select_cells {self.select} exceeds the {ph * pw} pooled cells")
         self.merge, self.grid = (mh, mw), (gh, gw)
-        self.reduce = nn.Linear(tower.dim * (2 if deltas else 1), cell_dim)
+        self.reduce = nn.Linear(tower.dim * (2 if deltas else 1) + (1 if self.slots else 0), cell_dim)
+        if self.slots:  # slot tokens: their own projector (shared by both roles) + a role embedding
+            self.reduce_slot = nn.Linear(2 * tower.dim + 12, cell_dim)
+            self.role = nn.Parameter(torch.randn(len(SLOT_ROLES), cell_dim) * 0.02)
         if self.select:
             self.row = nn.Parameter(torch.randn(ph, cell_dim) * 0.02)
             self.col = nn.Parameter(torch.randn(pw, cell_dim) * 0.02)
@@ -427,7 +535,7 @@ class TowerFrameEncoder(nn.Module):
     @property
     def tokens(self) -> int:
         if self.select:
-            return self.select
+            return self.select + (len(SLOT_ROLES) if self.slots else 0)
         return (self.grid[0] // self.merge[0]) * (self.grid[1] // self.merge[1])
 
     @property
@@ -437,10 +545,16 @@ class TowerFrameEncoder(nn.Module):
 
     @torch.no_grad()
     def features(self, images: torch.Tensor) -> torch.Tensor:
-        """Tower feature maps (B, dim, gh, gw) of images (B, 3, H, W) in [0, 1]."""
+        """Tower feature maps (B, dim, gh, gw) of images (B, 3, H, W) in [0, 1]; with ``slots`` followed by
+        each cell's pixel signature (:func:`pixel_signature`, 12 channels)."""
         self.tower.eval()
         cells = self.tower(images)
-        return cells.transpose(1, 2).reshape(cells.shape[0], -1, *self.grid)
+        f = cells.transpose(1, 2).reshape(cells.shape[0], -1, *self.grid)
+        return torch.cat([f, pixel_signature(images, self.grid)], 1) if self.slots else f
+
+    def slot_evidence(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """:func:`slot_evidence` of one frame's input (B, 2 dim + 25, gh, gw)."""
+        return slot_evidence(self.tower, x, self.tag_heads, self.change_threshold)
 
     def objectness(self, cells: torch.Tensor) -> torch.Tensor:
         """(B, N) score of each cell showing an object (see :func:`objectness`)."""
@@ -451,14 +565,18 @@ class TowerFrameEncoder(nn.Module):
 
         x = pixel_values
         if x.shape[1] == 3:  # images, not feature maps: a lone frame shows no motion
-            x = self.features(x)
+            x = self.features(x)[:, :self.tower.dim]
             if self.deltas:
                 x = torch.cat([x, torch.zeros_like(x)], 1)
+                if self.slots:  # no change; the pixel signature, and its (zero) change
+                    sig = pixel_signature(pixel_values, self.grid)
+                    x = torch.cat([x, x[:, :1] * 0, sig, torch.zeros_like(sig)], 1)
         b = x.shape[0]
         (gh, gw), (mh, mw) = self.grid, self.merge
         cells = x.flatten(2).transpose(1, 2)                                 # (B, gh * gw, C)
         if self.select:
-            chosen, idx, (_, pw) = select_cells(self.tower, x, self.select, self.pool, self.deltas)
+            xs = x[:, :2 * self.tower.dim + 1] if self.slots else x   # cell tokens: features, change, pixel change
+            chosen, idx, (_, pw) = select_cells(self.tower, xs, self.select, self.pool, self.deltas)
             tokens = self.reduce(chosen) + self.row[idx // pw] + self.col[idx % pw]
             if self.tag_heads:  # the tower's class probabilities of each chosen block (frozen heads)
                 with torch.no_grad():
@@ -468,6 +586,14 @@ class TowerFrameEncoder(nn.Module):
                         k = self.tag_heads.index(h)
                         probs[k] = probs[k].index_select(-1, inverse.to(probs[k].device))
                 tokens = torch.cat([tokens, *probs], -1)
+            if self.slots:  # the moved object and its base: pooled evidence + the tags' words
+                ev = self.slot_evidence(x)
+                st = self.reduce_slot(ev["features"]) + self.role
+                sp = [ev["probs"][h] for h in self.tag_heads]
+                for h, inverse in (self.renaming or {}).items():
+                    k = self.tag_heads.index(h)
+                    sp[k] = sp[k].index_select(-1, inverse.to(sp[k].device))
+                tokens = torch.cat([tokens, torch.cat([st, *sp], -1)], 1)
             return BaseModelOutput(last_hidden_state=tokens)
         r = self.reduce(cells)                                               # (B, gh * gw, c)
         r = r.reshape(b, gh // mh, mh, gw // mw, mw, -1).permute(0, 1, 3, 2, 4, 5)
@@ -593,6 +719,33 @@ def _build_tower(config: CaptionerConfig, root: Path | None) -> nn.Module:
     return VisionEncoder.from_pretrained(p)
 
 
+@dataclass
+class SlotCaption:
+    """A slot captioner's output: ``words`` with pointer words ([TEX], [SHP]), ``slots`` (the slot index
+    each pointer word points at, None for other words) and ``names`` (slot -> (texture words, shape words)
+    from the tower's tags). :meth:`text` renders it, with other names (e.g. the simulator's) if given.
+
+    >>> SlotCaption(["1.", "put", "the", "[TEX]", "[SHP]"], [None, None, None, 2, 2],
+    ...             [("", ""), ("", ""), ("red swirl", "letter A")]).text()
+    '1. put the red swirl letter A'
+    """
+
+    words: list[str]
+    slots: list[int | None]
+    names: list[tuple[str, str]]
+
+    def text(self, names: Sequence[tuple[str, str]] | None = None) -> str:
+        table = self.names if names is None else names
+        out = []
+        for w, s in zip(self.words, self.slots, strict=True):
+            if w in POINTER_WORDS:
+                name = table[s][POINTER_WORDS.index(w)] if s is not None and 0 <= s < len(table) else ""
+                out.append(name)
+            else:
+                out.append(w)
+        return " ".join(x for x in out if x)
+
+
 class Captioner(nn.Module):
     """GIT over video frames (see the module docstring); ``self.git`` is the (peft-wrapped) GIT."""
 
@@ -605,7 +758,8 @@ class Captioner(nn.Module):
         self.tokenizer = tokenizer
         if c.git_source == "config":
             encoder = TowerFrameEncoder(tower if tower is not None else _build_tower(c, root), c.cell_dim, c.merge,
-                                        c.frame_deltas, c.select_cells, c.pool, tag_heads=list(c.tags))
+                                        c.frame_deltas, c.select_cells, c.pool, tag_heads=list(c.tags),
+                                        slots=c.slots, change_threshold=c.change_threshold)
             if git is None:
                 vocab = len(tokenizer)
                 gc = GitConfig(vocab_size=vocab, pad_token_id=tokenizer.pad_token_id,
@@ -636,6 +790,15 @@ class Captioner(nn.Module):
         self.tokens_per_frame = self.image_tokens // c.frames
         self.git = git
         self._set_frames(c.frames)
+        if c.slots:  # pointer from the text position to a slot token (both at GIT's last layer)
+            missing = [w for w in POINTER_WORDS if w not in tokenizer.get_vocab()]
+            if missing:
+                raise ValueError(f"captioner.slots: the tokenizer lacks the pointer words {missing}")
+            if sorted(c.tags) != ["shape", "texture"]:
+                raise ValueError(f"captioner.slots need the texture and shape tags, got {sorted(c.tags)}")
+            h = git.config.hidden_size
+            self.pointer = nn.ModuleDict({"query": nn.Linear(h, h), "key": nn.Linear(h, h)})
+            self.pointer_ids = [tokenizer.convert_tokens_to_ids(w) for w in POINTER_WORDS]
         if c.vision_source == "git":
             self.register_buffer("mean", torch.tensor(CLIP_MEAN).view(1, 1, 3, 1, 1), persistent=False)
             self.register_buffer("std", torch.tensor(CLIP_STD).view(1, 1, 3, 1, 1), persistent=False)
@@ -674,6 +837,11 @@ class Captioner(nn.Module):
         if not self.config.frame_deltas:
             return features
         prev = torch.cat([features[:, :1], features[:, :-1]], 1)
+        if self.config.slots:  # [features, their change, pixel change (mean abs, 0-1), pixel signature, its change]
+            dim = self.frame_encoder.tower.dim
+            d = features - prev
+            change = d[:, :, dim:].abs().mean(2, keepdim=True)
+            return torch.cat([features[:, :, :dim], d[:, :, :dim], change, features[:, :, dim:], d[:, :, dim:]], 2)
         return torch.cat([features, features - prev], 2)
 
     def pixel_values(self, images: torch.Tensor) -> torch.Tensor:
@@ -699,15 +867,56 @@ class Captioner(nn.Module):
             mask[i, :len(r)] = 1
         return {"input_ids": ids, "attention_mask": mask}
 
+    # -- slots
+    def slot_table(self, pixel_values: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Per video the 2 K slots (frame k's moved object, its base: index 2 k + role): ``mass`` (B, 2K),
+        ``valid`` (B, 2K) (something changed there), ``texture`` / ``shape`` (B, 2K) argmax class."""
+        enc = self.frame_encoder
+        ev = [enc.slot_evidence(pixel_values[:, k]) for k in range(pixel_values.shape[1])]
+        mass = torch.stack([e["mass"] for e in ev], 1).flatten(1)
+        out = {"mass": mass, "valid": mass > 0.5}
+        for h in ("texture", "shape"):
+            out[h] = torch.stack([e["probs"][h] for e in ev], 1).flatten(1, 2).argmax(-1)
+        return out
+
+    def _slot_forward(self, input_ids, attention_mask, pixel_values):
+        """GIT's last hidden states split: (text hidden (B, T, H), slot hidden (B, 2K, H))."""
+        k = pixel_values.shape[1]
+        hidden = self.base.git(input_ids=input_ids, attention_mask=attention_mask,
+                               pixel_values=pixel_values).last_hidden_state
+        n_img = self.tokens_per_frame * k
+        img = hidden[:, :n_img].reshape(hidden.shape[0], k, self.tokens_per_frame, -1)
+        return hidden[:, n_img:], img[:, :, -len(SLOT_ROLES):].flatten(1, 2)
+
+    def _pointer_logits(self, h_text, h_slots, valid):
+        q, kk = self.pointer["query"](h_text), self.pointer["key"](h_slots)
+        logits = q @ kk.transpose(1, 2) / math.sqrt(q.shape[-1])            # (B, T, 2K)
+        return logits.masked_fill(~valid[:, None, :], -1e4)
+
     # -- training
     def loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
-        """Next-token cross-entropy on the caption (GIT's own loss; padding ignored)."""
+        """Next-token cross-entropy on the caption (GIT's own loss; padding ignored); with ``slots`` plus
+        the pointer's cross-entropy at every pointer word (``pointer_labels``: slot index, -100 elsewhere)."""
         labels = batch["input_ids"].masked_fill(batch["attention_mask"] == 0, -100)
         self._set_frames(batch["pixel_values"].shape[1])
         enc = self.frame_encoder
         if batch.get("renaming"):  # the captions were rewritten: move the tags' probabilities alike
             enc.renaming = batch["renaming"]
         try:
+            if self.config.slots:
+                h_text, h_slots = self._slot_forward(batch["input_ids"], batch["attention_mask"],
+                                                     batch["pixel_values"])
+                logits = self.base.output(h_text[:, :-1])
+                lm = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), labels[:, 1:].reshape(-1),
+                                     ignore_index=-100)
+                plabels = batch["pointer_labels"][:, 1:]
+                if (plabels >= 0).any():
+                    valid = self.slot_table(batch["pixel_values"])["valid"]
+                    pl = self._pointer_logits(h_text[:, :-1], h_slots, valid)
+                    ptr = F.cross_entropy(pl.reshape(-1, pl.shape[-1]), plabels.reshape(-1), ignore_index=-100)
+                else:
+                    ptr = lm * 0
+                return lm + ptr, {"lm": float(lm.detach()), "pointer": float(ptr.detach())}
             out = self.git(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"],
                            pixel_values=batch["pixel_values"], labels=labels)
         finally:
@@ -720,8 +929,49 @@ class Captioner(nn.Module):
 
     # -- inference
     @torch.no_grad()
+    def decode_slots(self, pixel_values: torch.Tensor, max_new_tokens: int | None = None) -> list[SlotCaption]:
+        """Greedy slot captions of a batch of GIT inputs: words (pointer words kept), the slot each pointer
+        word points at, and the tower's name of every slot (``slots`` models only)."""
+        tok = self.tokenizer
+        b, k = pixel_values.shape[:2]
+        was_training = self.training
+        self.eval()
+        self._set_frames(k)
+        table = self.slot_table(pixel_values)
+        ids = torch.full((b, 1), _bos(tok), dtype=torch.long, device=pixel_values.device)
+        done = torch.zeros(b, dtype=torch.bool)
+        pointers = torch.full((b, 0), -1, dtype=torch.long)
+        ptr_ids = torch.tensor(self.pointer_ids)
+        for _ in range(max_new_tokens or self.config.max_new_tokens):
+            h_text, h_slots = self._slot_forward(ids, torch.ones_like(ids), pixel_values)
+            nxt = self.base.output(h_text[:, -1]).argmax(-1)
+            slot = self._pointer_logits(h_text[:, -1:], h_slots, table["valid"])[:, 0].argmax(-1)
+            nxt = nxt.masked_fill(done, tok.pad_token_id)
+            pointers = torch.cat([pointers, torch.where(torch.isin(nxt, ptr_ids), slot, -1)[:, None]], 1)
+            ids = torch.cat([ids, nxt[:, None]], 1)
+            done |= nxt == _eos(tok)
+            if bool(done.all()):
+                break
+        self.train(was_training)
+        tex, shp = self.config.tags["texture"], self.config.tags["shape"]
+        out = []
+        for i in range(b):
+            words, slots = [], []
+            for t, p in zip(ids[i, 1:].tolist(), pointers[i].tolist(), strict=True):
+                if t in (_eos(tok), tok.pad_token_id):
+                    break
+                words.append(tok.convert_ids_to_tokens(t))
+                slots.append(p if p >= 0 else None)
+            names = [(tex[int(a)], shp[int(c)]) for a, c in zip(table["texture"][i], table["shape"][i], strict=True)]
+            out.append(SlotCaption(words, slots, names))
+        return out
+
+    @torch.no_grad()
     def generate(self, pixel_values: torch.Tensor, max_new_tokens: int | None = None) -> list[str]:
-        """Greedy captions (raw text) of a batch of GIT inputs (see :meth:`pixel_values`)."""
+        """Greedy captions (raw text) of a batch of GIT inputs (see :meth:`pixel_values`); with ``slots``
+        the pointer words are replaced by the words of the tags of the slots they point at."""
+        if self.config.slots:
+            return [c.text() for c in self.decode_slots(pixel_values, max_new_tokens)]
         tok = self.tokenizer
         b = pixel_values.shape[0]
         start = torch.full((b, 1), _bos(tok), dtype=torch.long,
@@ -842,6 +1092,8 @@ def unfreeze(model: nn.Module, train_modules: Sequence[str], field_name: str, sk
 
 #: modules trained next to the LoRA weights: the image side between the frozen tower and the decoder
 LORA_TRAIN_MODULES = ("image_encoder.reduce", "visual_projection", "img_temporal_embedding")
+#: modules only a ``slots`` model has (dropped from ``train_modules`` of a model without slots)
+SLOT_MODULES = ("image_encoder.role", "pointer")
 
 
 def apply_lora(model: Captioner, r: int = 8, alpha: int = 16, dropout: float = 0.05,

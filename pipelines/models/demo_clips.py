@@ -176,6 +176,7 @@ class CaptionExample:
     episode: int            # position of the episode in the list given to caption_examples
     frames: tuple[int, ...]  # frame indices (key frames of the clip)
     texts: tuple[str, ...]   # its sub-instructions, in order
+    subgoals: tuple[int, ...] = ()  # their indices in the episode's sub_instructions
 
 
 def caption_examples(episodes: Sequence[DemoEpisode], clips: bool = False) -> list[CaptionExample]:
@@ -187,7 +188,7 @@ def caption_examples(episodes: Sequence[DemoEpisode], clips: bool = False) -> li
     """
     out: list[CaptionExample] = []
     for e, ep in enumerate(episodes):
-        out.append(CaptionExample(e, tuple(ep.keyframes), tuple(ep.texts)))
+        out.append(CaptionExample(e, tuple(ep.keyframes), tuple(ep.texts), tuple(range(len(ep.texts)))))
         n = len(ep.sub_instructions)
         if not clips or n < 2:
             continue
@@ -203,7 +204,7 @@ def caption_examples(episodes: Sequence[DemoEpisode], clips: bool = False) -> li
                 if (i, j) == (0, n - 1) or pos[i] is None or pos[j + 1] is None or pos[j + 1] <= pos[i]:
                     continue
                 out.append(CaptionExample(e, tuple(int(v) for v in kf[pos[i]:pos[j + 1] + 1]),
-                                          tuple(ep.texts[i:j + 1])))
+                                          tuple(ep.texts[i:j + 1]), tuple(range(i, j + 1))))
     return out
 
 
@@ -448,3 +449,138 @@ def renamable_classes(vision_dir: str | Path, head: str, episodes: Sequence[Demo
     names = json.loads(p.read_text()).get("classes", {}).get(head, []) if p.exists() else []
     bases = {o.get("shape") for ep in episodes for o in ep.objects if o.get("role") == "base"}
     return [i for i, n in enumerate(names) if i > 0 and not (head == "shape" and n in bases)]
+
+
+# ------------------------------------------------------------------------------ slot captions
+POINTER_TEX, POINTER_SHP = "[TEX]", "[SHP]"   # = pipelines.models.captioner.POINTER_WORDS
+
+
+def subgoal_transitions(frames: Sequence[int], ends: Sequence[int]) -> list[int]:
+    """For each sub-goal (its settled frame ``end - 1`` in ``ends``), the position t >= 1 of the first of
+    ``frames`` (the video's key frames, in order) at or after it (one frame of slack): the key-frame
+    transition (t - 1 -> t) that shows it; the last when none; never before the previous sub-goal's.
+
+    >>> subgoal_transitions([0, 20, 41, 60], [21, 40, 59])
+    [1, 2, 3]
+    >>> subgoal_transitions([0, 41], [21, 40])
+    [1, 1]
+    """
+    out: list[int] = []
+    f = list(frames)
+    for e in ends:
+        t = next((k for k in range(1, len(f)) if f[k] >= e - 1), max(len(f) - 1, 1))
+        out.append(max(t, out[-1] if out else 1))
+    return out
+
+
+def _find(words: list[str], phrase: list[str], used: set[int]) -> int:
+    n = len(phrase)
+    for i in range(len(words) - n + 1):
+        if words[i:i + n] == phrase and not used & set(range(i, i + n)):
+            return i
+    return -1
+
+
+def delexicalize(text: str, names: Sequence[tuple[str, str] | None], slots: Sequence[int]
+                 ) -> tuple[str, list[int]]:
+    """``text`` with the names of the objects it refers to replaced by pointer words, and their slots.
+
+    ``names[r]``: (texture words, shape words) of the sub-goal's object of role r (0 moved, 1 base) as
+    the tower's tags name them ("" for a part the tower has no class for; None: no such object);
+    ``slots[r]``: that object's slot index. Full names are replaced first ("blue swirl L-shaped
+    block" -> "[TEX] [SHP]"), then a lone texture ("the small red disk" -> "the small [TEX] disk").
+    Returns (text, the slot of every pointer word in order).
+
+    >>> delexicalize("put the red swirl letter A into the blue bowl", [("red swirl", "letter A"), ("blue", "bowl")],
+    ...              [2, 3])
+    ('put the [TEX] [SHP] into the [TEX] [SHP]', [2, 2, 3, 3])
+    >>> delexicalize("move the small red disk to the left peg", [("red", ""), None], [4, 5])
+    ('move the small [TEX] disk to the left peg', [4])
+    """
+    words = text.split()
+    used: set[int] = set()
+    marks: dict[int, tuple[int, str]] = {}   # word position -> (span length, pointer word) at its start
+    slot_at: dict[int, int] = {}
+    done = set()
+    for r, nm in enumerate(names):          # full names first
+        if nm is None or not nm[0] or not nm[1]:
+            continue
+        tw, sw = nm[0].split(), nm[1].split()
+        i = _find(words, tw + sw, used)
+        if i >= 0:
+            marks[i], slot_at[i] = (len(tw), POINTER_TEX), slots[r]
+            marks[i + len(tw)], slot_at[i + len(tw)] = (len(sw), POINTER_SHP), slots[r]
+            used |= set(range(i, i + len(tw) + len(sw)))
+            done.add(r)
+    for r, nm in enumerate(names):          # then a lone texture (a shape the tower does not know)
+        if nm is None or r in done or not nm[0]:
+            continue
+        tw = nm[0].split()
+        i = _find(words, tw, used)
+        if i >= 0:
+            marks[i], slot_at[i] = (len(tw), POINTER_TEX), slots[r]
+            used |= set(range(i, i + len(tw)))
+    out, ptr, i = [], [], 0
+    while i < len(words):
+        if i in marks:
+            n, w = marks[i]
+            out.append(w)
+            ptr.append(slot_at[i])
+            i += n
+        else:
+            out.append(words[i])
+            i += 1
+    return " ".join(out), ptr
+
+
+def tower_names(vision_dir: str | Path, tags: dict[str, list[str]]) -> dict[str, dict[str, str]]:
+    """{"texture": {sidecar texture name: tag words}, "shape": {...}}: the words the tower's tags give each
+    class it knows (``tags``: :func:`object_tags`); a sidecar name the tower lacks is absent."""
+    p = Path(vision_dir) / "config.json"
+    classes = json.loads(p.read_text()).get("classes", {}) if p.exists() else {}
+    return {h: {n: tags[h][i] for i, n in enumerate(classes.get(h, [])) if i > 0 and h in tags}
+            for h in ("texture", "shape")}
+
+
+def subgoal_names(ep: DemoEpisode, sub: dict[str, Any], known: dict[str, dict[str, str]]
+                  ) -> list[tuple[str, str] | None]:
+    """(texture words, shape words) of a sub-goal's moved object and base (its ``objects`` [0], [1]) by the
+    labels, in the tower's words (``known``: :func:`tower_names`; "" for a class the tower lacks)."""
+    by_desc: dict[str, dict[str, Any]] = {}
+    for o in ep.objects:
+        by_desc.setdefault(str(o.get("description")), o)
+    out: list[tuple[str, str] | None] = []
+    for r in range(2):
+        descs = sub.get("objects") or []
+        o = by_desc.get(str(descs[r])) if r < len(descs) else None
+        out.append(None if o is None else (known["texture"].get(str(o.get("texture")), ""),
+                                           known["shape"].get(str(o.get("shape")), "")))
+    return out
+
+
+def slot_caption_targets(ep: DemoEpisode, subgoals: Sequence[int], frames: Sequence[int],
+                         known: dict[str, dict[str, str]]) -> tuple[list[str], list[int]]:
+    """Delexicalised sub-instructions of ``subgoals`` of ``ep`` read from ``frames`` (the selected key
+    frames) and the slot of each pointer word (slot 2 t + role of key-frame transition t)."""
+    subs = [ep.sub_instructions[i] for i in subgoals]
+    ts = subgoal_transitions(frames, [int(s["end"]) - 1 for s in subs])
+    texts, ptrs = [], []
+    for s, t in zip(subs, ts, strict=True):
+        text, p = delexicalize(s["text"], subgoal_names(ep, s, known), [2 * t, 2 * t + 1])
+        texts.append(text)
+        ptrs += p
+    return texts, ptrs
+
+
+def oracle_slot_names(ep: DemoEpisode, frames: Sequence[int], known: dict[str, dict[str, str]]
+                      ) -> list[tuple[str, str]]:
+    """Slot -> (texture words, shape words) from the labels (what perfect tags on the right object would
+    say): slot 2 t + r names the role-r object of the last sub-goal that key-frame transition t shows."""
+    subs = ep.sub_instructions
+    ts = subgoal_transitions(frames, [int(s["end"]) - 1 for s in subs])
+    out = [("", "")] * (2 * len(frames))
+    for s, t in zip(subs, ts, strict=True):
+        for r, nm in enumerate(subgoal_names(ep, s, known)):
+            if nm is not None:
+                out[2 * t + r] = nm
+    return out

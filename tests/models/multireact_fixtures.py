@@ -59,6 +59,10 @@ def tiny_stage_cfg(group: str, demos: Path, tmp: Path, overrides: dict | None = 
     g.model.image_size = list(IMAGE)
     g.model.vision_source = "scratch"
     g.model.vision = dict(TINY_VISION)
+    if "ravens_dir" in g:   # the tests' own data only
+        g.ravens_dir = None
+    if "slots" in g.model:  # a scratch tower has no tag classes to copy names from
+        g.model.slots = False
     small = {"max_steps": 3, "batch_size": 4, "eval_every": 2, "checkpoint_every": 2, "progress": False,
              "threads": 1, "warmup_steps": 1}
     g.train.update(small)

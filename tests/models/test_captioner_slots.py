@@ -1,0 +1,230 @@
+"""Captioner object slots: what moved between two key frames and what it now rests on (with the tower's
+tags), pointer words that copy the tags' names into the caption, the training targets built from the
+labels (delexicalised sub-instructions, key-frame transitions), and the stage on tiny real demos of two
+suites (metrics per suite, the tags' naming accuracy, captions with the labels' names)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from torch import nn
+
+from pipelines.models.captioner import (
+    POINTER_WORDS,
+    Captioner,
+    CaptionerConfig,
+    SlotCaption,
+    apply_lora,
+    build_word_tokenizer,
+    format_caption,
+    pixel_signature,
+    slot_evidence,
+    trainable_names,
+)
+from pipelines.models.demo_clips import (
+    DemoEpisode,
+    delexicalize,
+    oracle_slot_names,
+    slot_caption_targets,
+    subgoal_transitions,
+)
+from tests.models.multireact_fixtures import IMAGE, TINY_VISION, tiny_demos, tiny_stage_cfg  # noqa: F401
+
+TINY_GIT = {"hidden_size": 32, "num_hidden_layers": 1, "num_attention_heads": 2, "intermediate_size": 64,
+            "hidden_dropout_prob": 0.0, "attention_probs_dropout_prob": 0.0, "max_position_embeddings": 64}
+CLASSES = {"kind": ["background", "base", "dragged"], "texture": ["background", "red", "blue_swirl"],
+           "shape": ["background", "block", "bowl"]}
+TAGS = {"texture": ["", "red", "blue swirl"], "shape": ["", "block", "bowl"]}
+
+
+class OneHotTower(nn.Module):
+    """A stand-in tower whose features are [foreground, red, blue swirl, block, bowl] and whose dense heads
+    read them off exactly (so the slots' arithmetic is checked, not a learned tower)."""
+
+    dim = 5
+    grid = (4, 6)
+
+    def __init__(self):
+        super().__init__()
+        self.dense = nn.ModuleDict({h: nn.Linear(5, len(n)) for h, n in CLASSES.items()})
+        with torch.no_grad():
+            for lin in self.dense.values():
+                lin.weight.zero_()
+                lin.bias.zero_()
+            k = self.dense["kind"]
+            k.weight[0, 0], k.bias[0] = -20.0, 10.0          # background unless foreground
+            k.weight[1, 0] = 0.0
+            for h, cols in (("texture", (1, 2)), ("shape", (3, 4))):
+                for c, j in enumerate(cols, 1):
+                    self.dense[h].weight[c, j] = 20.0
+
+
+def _cell(tex: int, shp: int) -> torch.Tensor:
+    v = torch.zeros(5)
+    v[0], v[tex], v[2 + shp] = 1.0, 1.0, 1.0
+    return v
+
+
+def _frame_input(fa: torch.Tensor, fb: torch.Tensor, changed: list[tuple[int, int]]) -> torch.Tensor:
+    """(1, 2 dim + 25, gh, gw): features of b, their change since a, pixel change, signature, its change."""
+    gh, gw = OneHotTower.grid
+    change = torch.zeros(1, 1, gh, gw)
+    for r, c in changed:
+        change[0, 0, r, c] = 0.5
+    sig = torch.zeros(1, 12, gh, gw)
+    return torch.cat([fb[None], (fb - fa)[None], change, sig, sig], 1)
+
+
+def test_slot_evidence_names_the_object_that_left_and_what_it_now_covers():
+    tower = OneHotTower()
+    gh, gw = tower.grid
+    a = torch.zeros(5, gh, gw)
+    a[:, 1, 1] = _cell(1, 1)                                  # a red block
+    a[:, 3, 3] = a[:, 3, 4] = _cell(2, 2)                     # a blue swirl bowl
+    b = a.clone()
+    b[:, 1, 1] = 0.0                                          # the block left ...
+    b[:, 3, 3] = _cell(1, 1)                                  # ... into the bowl (which the tower now calls block)
+    ev = slot_evidence(tower, _frame_input(a, b, [(1, 1), (3, 3)]), ["texture", "shape"], 0.1)
+    tex, shp = ev["probs"]["texture"][0].argmax(-1).tolist(), ev["probs"]["shape"][0].argmax(-1).tolist()
+    assert (tex[0], shp[0]) == (1, 1)                         # moved: the red block, seen before it left
+    assert (tex[1], shp[1]) == (2, 2)                         # base: the blue swirl bowl it now covers
+    assert ev["mass"][0].tolist() == pytest.approx([1.0, 1.0], abs=1e-3)
+    assert ev["features"].shape == (1, 2, 2 * 5 + 12)
+    # a rotation in place: nothing is left behind, so the moved object is what the changed cells show now
+    r = a.clone()
+    r[:, 1, 2] = _cell(1, 1)
+    ev = slot_evidence(tower, _frame_input(a, r, [(1, 2)]), ["texture", "shape"], 0.1)
+    assert ev["probs"]["texture"][0, 0].argmax().item() == 1 and ev["probs"]["shape"][0, 0].argmax().item() == 1
+    # nothing changed: no evidence, no valid slot
+    ev = slot_evidence(tower, _frame_input(a, a, []), ["texture", "shape"], 0.1)
+    assert ev["mass"].abs().max() < 1e-6 and ev["probs"]["texture"].abs().max() < 1e-6
+
+
+def test_pixel_signature_is_the_mean_colour_of_sub_blocks():
+    img = torch.zeros(1, 3, 16, 32)
+    img[0, 0, :4, :4] = 1.0                                   # the top-left 4 x 4 pixels red
+    sig = pixel_signature(img, (2, 4))                        # 8 x 8 cells, 2 x 2 sub-blocks of 4 x 4
+    assert sig.shape == (1, 12, 2, 4)
+    assert sig[0, 0, 0, 0] == 1.0 and sig[0, 1:, 0, 0].abs().sum() == 0 and sig[0, :, 1:, :].abs().sum() == 0
+
+
+def test_transitions_delexicalisation_and_oracle_names_follow_the_labels():
+    objs = [{"description": "red block", "shape": "block", "texture": "red"},
+            {"description": "blue swirl bowl", "shape": "bowl", "texture": "blue_swirl"},
+            {"description": "red disk", "shape": "disk", "texture": "red"}]
+    subs = [{"text": "put the red block into the blue swirl bowl", "objects": ["red block", "blue swirl bowl"],
+             "end": 21},
+            {"text": "move the small red disk to the left peg", "objects": ["red disk"], "end": 40}]
+    ep = DemoEpisode(0, "t", "L1", 0, 41, subs, [0, 20, 40], objects=objs)
+    known = {"texture": {"red": "red", "blue_swirl": "blue swirl"}, "shape": {"block": "block", "bowl": "bowl"}}
+    assert subgoal_transitions(ep.keyframes, [20, 39]) == [1, 2]
+    texts, ptrs = slot_caption_targets(ep, [0, 1], ep.keyframes, known)
+    assert texts == ["put the [TEX] [SHP] into the [TEX] [SHP]", "move the small [TEX] disk to the left peg"]
+    assert ptrs == [2, 2, 3, 3, 4]                            # slot 2 t + role
+    names = oracle_slot_names(ep, ep.keyframes, known)
+    assert names[2] == ("red", "block") and names[3] == ("blue swirl", "bowl") and names[4] == ("red", "")
+    words = format_caption(texts).split()
+    cap = SlotCaption(words, [None] * len(words), names)
+    it = iter(ptrs)
+    cap.slots = [next(it) if w in POINTER_WORDS else None for w in words]
+    assert cap.text() == format_caption(ep.texts)             # the labels' names give the reference back
+    # a name the text does not contain stays untouched; two objects of one texture keep their own slots
+    assert delexicalize("put the red block on the red bowl", [("red", "block"), ("red", "bowl")], [6, 7]) == (
+        "put the [TEX] [SHP] on the [TEX] [SHP]", [6, 6, 7, 7])
+    assert delexicalize("rotate it", [("red", "block"), None], [2, 3]) == ("rotate it", [])
+
+
+def _slot_model(frames: int = 3) -> Captioner:
+    cfg = CaptionerConfig(frames=frames, image_size=IMAGE, vision_source="scratch",
+                          vision={**TINY_VISION, "classes": CLASSES}, select_cells=4, pool=1, cell_dim=8,
+                          git=TINY_GIT, max_new_tokens=10, tags=TAGS, slots=True)
+    torch.manual_seed(0)
+    tok = build_word_tokenizer(["1. put the [TEX] [SHP] into the [TEX] [SHP]"] + TAGS["texture"] + TAGS["shape"]
+                               + list(POINTER_WORDS))
+    return Captioner(cfg, tok)
+
+
+def _slot_batch(m: Captioner):
+    imgs = torch.rand(2, 3, 3, *IMAGE, generator=torch.Generator().manual_seed(0))
+    imgs[:, 2, :, 8:24, 16:40] = 1.0                          # something changes before the last frame
+    pv = m.pixel_values(imgs)
+    enc = m.encode_texts(["1. put the [TEX] [SHP] into the [TEX] [SHP]"] * 2)
+    is_ptr = torch.isin(enc["input_ids"], torch.tensor(m.pointer_ids))
+    labels = torch.full_like(enc["input_ids"], -100)
+    labels[is_ptr] = torch.tensor([4, 4, 5, 5] * 2)
+    return {"pixel_values": pv, "pointer_labels": labels, **enc}
+
+
+def test_slot_captioner_learns_the_pointer_and_decodes_tag_words(tmp_path):
+    m = _slot_model()
+    enc = m.frame_encoder
+    assert m.tokens_per_frame == 4 + 2 and m.image_tokens == 6 * 3          # cell tokens + moved / base slots
+    b = _slot_batch(m)
+    assert b["pixel_values"].shape[2] == 2 * enc.tower.dim + 25
+    table = m.slot_table(b["pixel_values"])
+    assert not table["valid"][:, :2].any()                                  # the first frame shows no change
+    opt = torch.optim.AdamW([p for p in m.parameters() if p.requires_grad], lr=3e-3)
+    first = None
+    for _ in range(40):                                                     # overfit one batch
+        loss, parts = m.loss(b)
+        first = first or parts
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert m.pointer["query"].weight.grad is not None
+    assert parts["pointer"] < 0.3 * first["pointer"] and parts["lm"] < 0.3 * first["lm"]
+    m.eval()
+    out = m.decode_slots(b["pixel_values"])
+    assert out[0].words[:4] == ["1.", "put", "the", "[TEX]"] and out[0].slots[3] == 4
+    names = out[0].names
+    text = m.generate(b["pixel_values"])[0]
+    assert text.startswith(f"1. put the {' '.join(x for x in names[4] if x)}".strip())
+    assert "[TEX]" not in text and "[SHP]" not in text
+    # saved and reloaded (with LoRA: the pointer trains beside it) -> the same captions
+    apply_lora(m, train_modules=("image_encoder.reduce", "image_encoder.role", "visual_projection", "pointer"))
+    names_trained = trainable_names(m)
+    assert any("pointer" in n for n in names_trained) and any("reduce_slot" in n for n in names_trained)
+    m.save_pretrained(tmp_path / "slots")
+    back = Captioner.from_pretrained(tmp_path / "slots")
+    assert back.generate(b["pixel_values"]) == m.generate(b["pixel_values"])
+
+
+def test_slots_need_the_tower_and_its_tags():
+    with pytest.raises(ValueError):
+        CaptionerConfig(slots=True, git_source="microsoft/git-base", vision_source="git")
+    with pytest.raises(ValueError):   # no tags: nothing to copy
+        Captioner(CaptionerConfig(frames=2, image_size=IMAGE, vision_source="scratch", vision=TINY_VISION,
+                                  select_cells=4, pool=1, cell_dim=8, git=TINY_GIT, slots=True),
+                  build_word_tokenizer(["a"] + list(POINTER_WORDS)))
+
+
+def test_train_captioner_stage_with_slots_on_two_suites(tiny_demos, tmp_path):  # noqa: F811
+    """A tower with named classes (those of the tiny demos' objects) -> tags, pointer targets, per-suite sets."""
+    from pipelines import train_captioner
+    from pipelines.models.demo_clips import read_sidecar
+    from pipelines.models.vision import VisionConfig, VisionEncoder
+
+    objs = [o for line in read_sidecar(tiny_demos) for o in line["objects"]]
+    classes = {"kind": ["background", "base", "dragged"],
+               "texture": ["background", *sorted({o["texture"] for o in objs})],
+               "shape": ["background", *sorted({o["shape"] for o in objs})]}
+    torch.manual_seed(0)
+    VisionEncoder(VisionConfig(**{**TINY_VISION, "image_size": IMAGE, "classes": classes})).save_pretrained(
+        tmp_path / "tower")
+    cfg = tiny_stage_cfg("captioner", tiny_demos, tmp_path, {
+        "ravens_dir": str(tiny_demos), "ravens_repo_id": "local/vima_demos", "samples": 1,
+        "heldout_dir": str(tiny_demos),
+        "model": {"vision_source": str(tmp_path / "tower"), "slots": True, "select_cells": 6, "pool": 2,
+                  "cell_dim": 8, "git": TINY_GIT, "max_new_tokens": 12, "frames": 4}})
+    m = train_captioner.run(cfg)
+    assert m["train"]["episodes"] == 6                                          # both suites trained on
+    t = m["test_L1"]                                                            # (one episode per task: no test split)
+    assert "slot_naming" in t and "oracle_names" in t
+    assert 0.0 <= t["oracle_names"]["sub_instruction_accuracy"] <= 1.0
+    assert any(k.startswith("moved_") for k in t["slot_naming"])
+    meta = json.loads((tmp_path / "captioner" / "config.json").read_text())
+    assert meta["captioner"]["slots"] and set(meta["captioner"]["tags"]) == {"texture", "shape"}
+    back = Captioner.from_pretrained(tmp_path / "captioner")
+    assert "[TEX]" in back.tokenizer.get_vocab() and hasattr(back, "pointer")
