@@ -1,10 +1,14 @@
 """Stage `train_captioner`: MultiReAct's video captioner (GIT + temporal embedding + LoRA), trained and evaluated.
 
-Reads the demos stage's LeRobot dataset (``captioner.demos_dir``): the top camera's video of every
-episode, decoded once, its key frames (:func:`pipelines.models.captioner.keyframe_indices`, found
-from the pixels as at inference) and its sub-instructions (``meta/subgoals.jsonl``). The last
-``captioner.test_per_task`` episodes of every task (by seed) are held out; training uses the
-others, whole and (``captioner.clips``) cut into every contiguous run of sub-goals.
+Reads the demos stage's LeRobot dataset (``captioner.demos_dir``) and the ravens suite's
+(``captioner.ravens_dir``, stage demos_ravens): the top camera's video of every episode, decoded
+once, its key frames (:func:`pipelines.models.captioner.keyframe_indices`, found from the pixels as
+at inference) and its sub-instructions (``meta/subgoals.jsonl``). The last
+``captioner.test_per_task`` episodes of every task (by seed) of each suite are held out; training
+uses the others of both suites, whole and (``captioner.clips``) cut into every contiguous run of
+sub-goals. With object slots (``captioner.model.slots``) the training captions of the
+``captioner.copy_suites`` have their objects' names replaced by pointer words and slot indices
+(:func:`pipelines.models.demo_clips.slot_caption_targets`).
 
 Training (:class:`pipelines.models.training.Trainer`): phase ``base`` trains the small GIT (the
 frozen pretrained tower's features computed once per frame), phase ``lora`` then trains LoRA on
@@ -14,10 +18,14 @@ published GIT checkpoint with LoRA only.
 
 Evaluation (greedy decoding): held-out episodes of the training tasks (``test_id``) and, when
 ``captioner.heldout_dir`` holds demos recorded at other levels (the ``demos_heldout`` stage: L2
-swapped texture pools, L3 held-out shapes and textures), one set per level (``test_L2`` ...): exact
-match of the whole list, per-sub-instruction accuracy, count accuracy, token F1, BLEU-4, per
-task; plus samples. Outputs: ``captioner.out_dir`` (models/captioner/: config.json, tokenizer/,
-model.safetensors, adapter/, metrics.json), the learning curve (``captioner.curve`` .csv/.json,
+swapped texture pools, L3 held-out shapes and textures), one set per level (``test_L2`` ...), and
+the held-out ravens episodes (``test_ravens``; ``per_suite`` sums both suites up): exact match of
+the whole list, per-sub-instruction accuracy, count accuracy, token F1, BLEU-4, per task; plus
+samples. With slots also ``slot_naming`` (how often the tower's tags name each sub-goal's moved
+object and base right, in the slot that shows them: the tower's share of the error) and
+``oracle_names`` (the same captions with the labels' names in the slots: the decoder's share).
+Outputs: ``captioner.out_dir`` (models/captioner/: config.json, tokenizer/, model.safetensors,
+adapter/, metrics.json), the learning curve (``captioner.curve`` .csv/.json,
 ``captioner.figure``), the headline figures for DVC (``captioner.metrics``); checkpoints in
 ``captioner.checkpoint_dir`` (a killed run resumes).
 

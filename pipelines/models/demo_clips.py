@@ -83,23 +83,30 @@ def read_sidecar(root: str | Path) -> list[dict[str, Any]]:
     return out
 
 
-def _decode_file(path: Path) -> dict[int, np.ndarray]:
-    """Every frame of one MP4 file, keyed by its index (presentation time x fps, rounded)."""
+def _decode_frames(path: Path):
+    """Yield ``(index, frame)`` for every frame of one MP4 file, in order (index = presentation time x fps)."""
     import av
 
-    out: dict[int, np.ndarray] = {}
     with av.open(str(path)) as container:
         stream = container.streams.video[0]
         stream.thread_type = "AUTO"
         fps = float(stream.average_rate or stream.guessed_rate)
         for frame in container.decode(stream):
             t = float(frame.pts * stream.time_base) if frame.pts is not None else float(frame.time)
-            out[int(round(t * fps))] = frame.to_ndarray(format="rgb24")
-    return out
+            yield int(round(t * fps)), frame.to_ndarray(format="rgb24")
+
+
+def _decode_file(path: Path) -> dict[int, np.ndarray]:
+    """Every frame of one MP4 file, keyed by its index (presentation time x fps, rounded)."""
+    return dict(_decode_frames(path))
 
 
 def iter_episode_videos(root: str | Path, camera: str = "top", repo_id: str = "local/vima_demos"):
-    """Yield ``(episode_index, frames (T, H, W, 3) uint8)`` for every episode, in order."""
+    """Yield ``(episode_index, frames (T, H, W, 3) uint8)`` for every episode, in order.
+
+    The MP4 files (LeRobot v3 packs many episodes into one) are decoded as a stream: only the frames of
+    the episodes not yet complete are held (a whole file decoded at once held ~3 GB for 544 episodes).
+    """
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
     root = Path(root)
@@ -109,19 +116,37 @@ def iter_episode_videos(root: str | Path, camera: str = "top", repo_id: str = "l
         raise ValueError(f"{root}: no video {key!r}; videos: {meta.video_keys}")
     eps = meta.episodes
     fps = float(meta.fps)
-    cache: tuple[Path, dict[int, np.ndarray]] | None = None
+    spans = []
     for k in range(meta.total_episodes):
-        path = root / meta.get_video_file_path(k, key)
-        if cache is None or cache[0] != path:
-            cache = (path, _decode_file(path))
         first = int(round(float(eps[f"videos/{key}/from_timestamp"][k]) * fps))
-        n = int(eps["length"][k])
-        try:
-            frames = np.stack([cache[1][first + i] for i in range(n)])
-        except KeyError as exc:
-            raise ValueError(f"{path}: episode {k} needs frame {exc} (frames {first}..{first + n - 1}), "
-                             f"which the video does not have") from None
-        yield k, frames
+        spans.append((root / meta.get_video_file_path(k, key), first, int(eps["length"][k])))
+    k = 0
+    while k < len(spans):
+        path = spans[k][0]
+        group = [k]                                   # consecutive episodes stored in this file
+        while group[-1] + 1 < len(spans) and spans[group[-1] + 1][0] == path:
+            group.append(group[-1] + 1)
+        wanted = {j: {} for j in group}
+        owner = {spans[j][1] + i: j for j in group for i in range(spans[j][2])}
+        pending = list(group)
+        for idx, img in _decode_frames(path):
+            j = owner.get(idx)
+            if j is None:
+                continue
+            wanted[j][idx] = img
+            while pending and len(wanted[pending[0]]) == spans[pending[0]][2]:   # complete: hand it out
+                e = pending.pop(0)
+                _, first, n = spans[e]
+                got = wanted.pop(e)
+                yield e, np.stack([got[first + i] for i in range(n)])
+            if not pending:
+                break
+        for e in pending:
+            _, first, n = spans[e]
+            missing = sorted(set(range(first, first + n)) - set(wanted[e]))
+            raise ValueError(f"{path}: episode {e} needs frame {missing[0]} (frames {first}..{first + n - 1}), "
+                             f"which the video does not have")
+        k = group[-1] + 1
 
 
 def load_demo_episodes(root: str | Path, camera: str = "top", keyframe_options: dict[str, Any] | None = None,
@@ -149,7 +174,7 @@ def load_demo_episodes(root: str | Path, camera: str = "top", keyframe_options: 
             wanted |= {min(max(b, 0), len(frames) - 1) for b in ep.boundaries}
         if keep == "all":
             wanted = set(range(len(frames)))
-        ep.frames = {i: frames[i] for i in sorted(wanted)}
+        ep.frames = {i: frames[i].copy() for i in sorted(wanted)}  # copies: a view would keep the whole video
         out.append(ep)
     if len(out) != len(lines):
         raise ValueError(f"{root}: the sidecar lists {len(lines)} episodes, the videos hold {len(out)}")
