@@ -437,7 +437,7 @@ captioner:
   test_per_task: 4
   clips: true
   eval_batch_size: 32
-  eval_episodes: null
+  eval_episodes: 34
   tag_heads:
   - texture
   - shape
@@ -450,7 +450,7 @@ captioner:
     - 128
     - 256
     vision_source: models/vision
-    select_cells: 20
+    select_cells: 8
     pool: 2
     merge:
     - 4
@@ -478,8 +478,8 @@ captioner:
       motion_threshold: 1.0
       min_gap: 8
   train:
-    max_steps: 3000
-    max_minutes: 7.5
+    max_steps: 1000
+    max_minutes: 20.0
     batch_size: 16
     lr: 0.001
     weight_decay: 0.01
@@ -489,7 +489,7 @@ captioner:
     grad_clip: 1.0
     seed: 0
     log_every: 10
-    eval_every: 200
+    eval_every: 500
     checkpoint_every: 200
     keep_checkpoints: 2
     resume: true
@@ -510,8 +510,8 @@ captioner:
     - img_temporal_embedding
     - pointer
     train:
-      max_steps: 1000
-      max_minutes: 2.0
+      max_steps: 150
+      max_minutes: 6.0
       batch_size: 16
       lr: 0.0005
       weight_decay: 0.0

@@ -26,7 +26,7 @@ figure: reports/figures/captioner_learning_curve.png
 test_per_task: 4                        # last N episodes (by seed) of every task held out for evaluation
 clips: true                             # also train on every contiguous run of sub-goals of an episode
 eval_batch_size: 32                     # videos per generate() call
-eval_episodes: null                     # held-out episodes decoded at curve points (null = all; the final eval uses all)
+eval_episodes: 34                       # held-out episodes decoded at curve points (null = all; the final eval uses all)
 tag_heads: [texture, shape]             # object tags: the tower's texture / shape class names of each token, as word
                                         # embeddings (OSCAR-style); [] = none
 rename_objects: 0.5                     # share of training batches whose texture / (non-base) shape names are permuted
@@ -38,8 +38,9 @@ model:                                  # pipelines.models.captioner.CaptionerCo
                                         # (towers of hanoi: 7 sub-goals)
   image_size: [128, 256]                # (H, W) of the demo frames
   vision_source: models/vision          # models/vision (the pretrain_vision stage's tower) | git (paper) | scratch
-  select_cells: 20                      # image tokens per frame: the pooled cells most likely showing an object now or in
+  select_cells: 8                       # image tokens per frame: the pooled cells most likely showing an object now or in
                                         # the previous frame (tower's foreground head), one shared projector; 0 = merge
+                                        # (8, was 20: the slots carry the objects; 80 instead of 176 image tokens)
   pool: 2                               # average the 16x32 tower cells over 2x2 blocks before selecting (8x16 blocks)
   merge: [4, 8]                         # select_cells 0 only: tower cells (rows, cols) concatenated into one token
   cell_dim: 128                         # per-cell projector width (= image token width when selecting)
@@ -67,8 +68,8 @@ model:                                  # pipelines.models.captioner.CaptionerCo
     motion_threshold: 1.0               # the first difference above this starts the first action
     min_gap: 8                          # frames between two key frames at least
 train:                                  # phase `base` (pipelines.models.training.TrainConfig); max_steps 0 skips it
-  max_steps: 3000                       # optimizer steps at most (~0.25 s each here with 1 thread: the minutes bind)
-  max_minutes: 7.5                      # wall-clock budget; the lr decay follows whichever budget is nearer its end
+  max_steps: 1000                       # the budget, in optimizer steps (0.7 s each with 1 thread on the shared 2-core box)
+  max_minutes: 20.0                     # safety cap only (reported when hit)
   batch_size: 16                        # videos per process per step
   lr: 1.0e-3                            # AdamW peak learning rate
   weight_decay: 0.01
@@ -78,7 +79,7 @@ train:                                  # phase `base` (pipelines.models.trainin
   grad_clip: 1.0
   seed: ${seed}
   log_every: 10                         # steps per learning-curve row
-  eval_every: 200                       # steps per held-out evaluation (curve points)
+  eval_every: 500                       # steps per held-out evaluation (curve points)
   checkpoint_every: 200                 # steps per checkpoint
   keep_checkpoints: 2
   resume: true
@@ -94,8 +95,8 @@ lora:                                   # phase `lora`: peft LoRA on the text de
   train_modules: [image_encoder.reduce, image_encoder.role, visual_projection, img_temporal_embedding, pointer]
                                         # trained beside LoRA (reduce matches reduce_slot too)
   train:                                # TrainConfig of the LoRA phase
-    max_steps: 1000
-    max_minutes: 2.0
+    max_steps: 150
+    max_minutes: 6.0                    # safety cap only
     batch_size: 16
     lr: 5.0e-4
     weight_decay: 0.0
