@@ -529,6 +529,9 @@ class TowerFrameEncoder(nn.Module):
         if self.select:
             self.row = nn.Parameter(torch.randn(ph, cell_dim) * 0.02)
             self.col = nn.Parameter(torch.randn(pw, cell_dim) * 0.02)
+        if self.slots:  # where the slot's object was (a) and is (b): row / column embeddings of the pooled grid
+            self.reduce_slot_pos = nn.ParameterDict({k: nn.Parameter(torch.randn(n, cell_dim) * 0.02) for k, n in
+                                                     (("row_a", ph), ("col_a", pw), ("row_b", ph), ("col_b", pw))})
         for p in self.tower.parameters():
             p.requires_grad_(False)
 
@@ -589,6 +592,12 @@ class TowerFrameEncoder(nn.Module):
             if self.slots:  # the moved object and its base: pooled evidence + the tags' words
                 ev = self.slot_evidence(x)
                 st = self.reduce_slot(ev["features"]) + self.role
+                pos, d = self.reduce_slot_pos, 2 * self.tower.dim + 6        # centroids (row, col) in a, then b
+                for k, (r, c) in enumerate((("row_a", "col_a"), ("row_b", "col_b"))):
+                    rc = ev["features"][..., d + 2 * k:d + 2 * k + 2]
+                    ri = (rc[..., 0] * (len(pos[r]) - 1)).round().long().clamp(0, len(pos[r]) - 1)
+                    ci = (rc[..., 1] * (len(pos[c]) - 1)).round().long().clamp(0, len(pos[c]) - 1)
+                    st = st + pos[r][ri] + pos[c][ci]
                 sp = [ev["probs"][h] for h in self.tag_heads]
                 for h, inverse in (self.renaming or {}).items():
                     k = self.tag_heads.index(h)
