@@ -436,6 +436,10 @@ captioner:
   demos_dir: data/demos/lerobot
   heldout_dir: data/demos_heldout/lerobot
   repo_id: local/vima_demos
+  ravens_dir: data/demos_ravens/lerobot
+  ravens_repo_id: local/ravens_demos
+  copy_suites:
+  - vima
   camera: top
   out_dir: models/captioner
   headline: reports/metrics/captioner.json
@@ -445,7 +449,7 @@ captioner:
   test_per_task: 4
   clips: true
   eval_batch_size: 32
-  eval_episodes: null
+  eval_episodes: 34
   tag_heads:
   - texture
   - shape
@@ -453,12 +457,12 @@ captioner:
   samples: 5
   target_sub_instruction_accuracy: 0.9
   model:
-    frames: 6
+    frames: 8
     image_size:
     - 128
     - 256
     vision_source: models/vision
-    select_cells: 20
+    select_cells: 8
     pool: 2
     merge:
     - 4
@@ -474,6 +478,8 @@ captioner:
       attention_probs_dropout_prob: 0.1
       max_position_embeddings: 128
     tie_embeddings: true
+    slots: true
+    change_threshold: 0.1
     tokenizer: words
     max_new_tokens: 80
     frame_deltas: true
@@ -484,8 +490,8 @@ captioner:
       motion_threshold: 1.0
       min_gap: 8
   train:
-    max_steps: 3000
-    max_minutes: 7.5
+    max_steps: 1000
+    max_minutes: 20.0
     batch_size: 16
     lr: 0.001
     weight_decay: 0.01
@@ -495,7 +501,7 @@ captioner:
     grad_clip: 1.0
     seed: 0
     log_every: 10
-    eval_every: 200
+    eval_every: 500
     checkpoint_every: 200
     keep_checkpoints: 2
     resume: true
@@ -511,11 +517,13 @@ captioner:
     - value
     train_modules:
     - image_encoder.reduce
+    - image_encoder.role
     - visual_projection
     - img_temporal_embedding
+    - pointer
     train:
-      max_steps: 1000
-      max_minutes: 2.0
+      max_steps: 150
+      max_minutes: 6.0
       batch_size: 16
       lr: 0.0005
       weight_decay: 0.0

@@ -88,7 +88,7 @@ def test_model_configs_of_every_experiment_validate(experiment):
     cfg = compose([] if experiment == "default" else [f"experiment={experiment}"])
     gm = train_gcmp.model_config(cfg)
     assert gm.answer_format == ("text" if experiment == "paper" else "location")
-    assert train_captioner.model_config(cfg).frames == 6
+    assert train_captioner.model_config(cfg).frames == (6 if experiment == "paper" else 8)  # 8: hanoi has 7 moves
     assert train_reward.model_config(cfg).image_size == (128, 256)
     phases = [cfg.pretrain_vision.train, cfg.gcmp.base.train, cfg.gcmp.adapt.train, cfg.captioner.train,
               cfg.captioner.lora.train, cfg.reward.train, cfg.reward.lora.train]
@@ -129,5 +129,5 @@ def test_training_stages_ask_for_the_active_openmp_policy_before_torch_loads():
     out = subprocess.run([sys.executable, "-c", code], env={**env, "OMP_WAIT_POLICY": "PASSIVE"},
                          capture_output=True, text=True, cwd=ROOT)
     assert "POLICY PASSIVE" in out.stdout, out.stderr[-1500:]
-    for stage in ("pretrain_vision", "train_gcmp", "train_actor", "train_reward"):
+    for stage in ("pretrain_vision", "train_gcmp", "train_actor", "train_reward", "train_captioner"):
         assert 'omp_wait_policy="ACTIVE"' in (ROOT / "pipelines" / f"{stage}.py").read_text(), stage
