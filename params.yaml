@@ -367,11 +367,8 @@ gcmp:
     enabled: true
     kinds:
     - name
-    - attribute
-    - spatial
-    - knowledge
     train:
-      max_steps: 1800
+      max_steps: 1200
       max_minutes: 30.0
       batch_size: 32
       lr: 0.0015
@@ -397,7 +394,7 @@ gcmp:
     lora_lr_scale: 1.0
     modules_lr_scale: 0.5
     train:
-      max_steps: 600
+      max_steps: 1000
       max_minutes: 25.0
       batch_size: 32
       lr: 0.002

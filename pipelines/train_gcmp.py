@@ -3,10 +3,10 @@
 Recipe (default profile, the paper's in miniature): the vision tower comes from
 ``pretrain_vision`` (models/vision/) and stays frozen; phase ``base`` trains the projector, the
 pointer heads and the whole small T5 (built from config, word embeddings initialised from
-all-MiniLM-L6-v2's) on all four kinds of reference (name, attribute, spatial, knowledge: a by-name
-only base phase left the T5 unable to read relations, which a LoRA phase could not teach it, issue 9);
-phase ``adapt`` wraps the T5 with LoRA (r = 8 on the attention's q and v) and trains the LoRA weights
-plus the projector and heads on all four kinds, a short adaptation. The ``paper`` profile (conf/experiment/paper.yaml)
+all-MiniLM-L6-v2's) on the references of ``gcmp.base.kinds`` (by name; all four kinds there trained
+worse at equal steps, conf/gcmp/default.yaml); phase ``adapt`` wraps the T5 with LoRA (r = 8 on the
+attention's q and v) and trains the LoRA weights plus the projector and heads on all four kinds
+(name, attribute, spatial, knowledge). The ``paper`` profile (conf/experiment/paper.yaml)
 loads the published tower and flan-t5 by hub id or path, keeps them frozen and runs the
 ``adapt`` phase alone with the paper's hyper-parameters.
 
@@ -487,7 +487,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     curve.save(_abs(str(gc.curve) + ".csv"), _abs(str(gc.curve) + ".json"))
     curve.save_split(_abs(str(gc.curve)))
     curve.plot(_abs(gc.figure),
-               "GCMP: training loss and val mAP@0.5 (phase base: all kinds, full; adapt: LoRA, all kinds)")
+               "GCMP: training loss and val mAP@0.5 (phase base: gcmp.base.kinds, full; adapt: LoRA, all kinds)")
     return metrics
 
 

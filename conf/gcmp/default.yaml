@@ -1,6 +1,6 @@
 # Stage `train_gcmp` (pipelines/train_gcmp.py): RoboMP²'s perceptor, trained on data/refexp, evaluated as in
 # the paper's Table 7. Default profile: frozen tower from models/vision + a small T5 built from config,
-# phase `base` (all four kinds, everything but the tower trained) then phase `adapt` (LoRA r=8 on q, v +
+# phase `base` (by-name refs, everything but the tower trained) then phase `adapt` (LoRA r=8 on q, v +
 # projector and heads, all four kinds).
 # Paper profile overrides: conf/experiment/paper.yaml (published tower + flan-t5, adapt phase only).
 refexp_dir: ${refexp.out_dir}        # input: the refexp stage's out
@@ -51,11 +51,13 @@ lora:                                # peft LoraConfig for the adapt phase
   dropout: 0.05
   target_modules: [q, v]             # the T5 attention projections (self- and cross-attention)
   train_modules: [projector, pointer_q, pointer_k, aux, box_readout]   # trained besides LoRA (the T5 stays frozen)
-base:                                # phase 1: all four kinds, full training (tower frozen)
+base:                                # phase 1: by-name references, full training (tower frozen)
   enabled: true
-  kinds: [name, attribute, spatial, knowledge]
+  # all four kinds here was measured (issue 9, 2026-12-18) and was worse at equal steps: val mAP@0.5 simple 30
+  # / complex 13 at step 900 of 1,800, against 61-66 / 10 by name only (another tower, so not a clean A/B)
+  kinds: [name]
   train:                             # pipelines.models.training.TrainConfig
-    max_steps: 1800                  # the budget in steps (~2.2 steps/s on 2 quiet cores: ~14 min)
+    max_steps: 1200                  # the budget in steps (~2.2 steps/s on 2 quiet cores: ~9 min)
     max_minutes: 30.0                # safety cap only (~3x the quiet time); when it binds the run says CUT SHORT
     batch_size: 32
     lr: 1.5e-3
@@ -78,7 +80,7 @@ adapt:                               # phase 2: LoRA adaptation on all four kind
   modules_lr_scale: 0.5              # projector / heads at train.lr x this (measured: 0.1 did worse, test
                                      # simple / complex mAP@0.5 65.0 / 15.5 against 66.9 / 17.7 at 0.5)
   train:
-    max_steps: 600                   # a short LoRA adaptation (~4.5 min)
+    max_steps: 1000                  # ~2.2 steps/s: ~7.5 min
     max_minutes: 25.0                # safety cap only
     batch_size: 32
     lr: 2.0e-3
