@@ -77,7 +77,8 @@ def test_one_parameter_dirties_only_its_stage_and_its_dependants(repo):
     base = params.read_text()
     stages = _stage_names(repo)
     sweeps = {s for s in stages if s.startswith("evaluate_sweep@")}
-    grid = {s for s in stages if s.startswith(("evaluate@", "evaluate_learned@"))} | {"evaluate_enriched", "enrich"}
+    grid = {s for s in stages if s.startswith(("evaluate@", "evaluate_learned@", "evaluate_multireact@"))} | {
+        "evaluate_enriched", "enrich"}
     head, tail = base.split("\nreward:\n", 1)
     reward = head + "\nreward:\n" + tail.replace("    max_steps: 10\n", "    max_steps: 20\n", 1)
     cases = (("reward.train.max_steps", reward, {"train_reward"}),
