@@ -153,6 +153,16 @@ def parse_cli(argv: Sequence[str]) -> DictConfig:
     return compose(args)
 
 
+def repo_path(p: str | Path) -> Path:
+    """``p`` as given when absolute, else from the repository root (how every stage reads its config paths).
+
+    >>> repo_path("/tmp/x"), repo_path("data/scenes") == ROOT / "data/scenes"
+    (PosixPath('/tmp/x'), True)
+    """
+    q = Path(p)
+    return q if q.is_absolute() else ROOT / q
+
+
 def stage_main(run: Callable[[DictConfig], dict], argv: Sequence[str] | None = None,
                headline: Callable[[DictConfig, dict], Any] | None = None,
                omp_wait_policy: str | None = None) -> int:

@@ -53,14 +53,12 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from pipelines.config import ROOT, stage_main, world_config
+from pipelines.config import repo_path, stage_main, world_config
 
 log = logging.getLogger("pipelines.demos")
 
 
-def _abs(p: str | Path) -> Path:
-    q = Path(p)
-    return q if q.is_absolute() else ROOT / q
+_abs = repo_path  # one definition: pipelines.config.repo_path
 
 
 def _list(x) -> list:

@@ -37,14 +37,12 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from pipelines.config import ROOT, ConfigError, stage_main
+from pipelines.config import ROOT, ConfigError, repo_path, stage_main
 
 log = logging.getLogger("pipelines.enrich")
 
 
-def _abs(p: str) -> Path:
-    q = Path(p)
-    return q if q.is_absolute() else ROOT / q
+_abs = repo_path  # one definition: pipelines.config.repo_path
 
 
 def _list(x) -> list:

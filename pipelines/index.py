@@ -25,18 +25,15 @@ import json
 import logging
 import os
 from collections.abc import Sequence
-from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from pipelines.config import ROOT, stage_main
+from pipelines.config import repo_path, stage_main
 
 log = logging.getLogger("pipelines.index")
 
 
-def _abs(p: str) -> Path:
-    q = Path(p)
-    return q if q.is_absolute() else ROOT / q
+_abs = repo_path  # one definition: pipelines.config.repo_path
 
 
 def suite_vocabulary():

@@ -39,13 +39,12 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch loads: see p
 import logging
 import math
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from pipelines.config import CONF_DIR, ROOT, stage_main
+from pipelines.config import CONF_DIR, repo_path, stage_main
 
 log = logging.getLogger("pipelines.pretrain_vision")
 
@@ -54,9 +53,7 @@ HEAD_FIELDS = {"kind": "shape_kind", "texture": "texture", "colour": "base_colou
 COLUMNS = ["scene_id", "level", "distribution", "top_rgb", "top_seg", "objects"]
 
 
-def _abs(p: str | Path) -> Path:
-    q = Path(p)
-    return q if q.is_absolute() else ROOT / q
+_abs = repo_path  # one definition: pipelines.config.repo_path
 
 
 def with_group(cfg: DictConfig, group: str, option: str = "default") -> DictConfig:

@@ -53,14 +53,13 @@ import time
 import zlib
 from collections import Counter
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from pipelines.config import ROOT, stage_main
+from pipelines.config import repo_path, stage_main
 
 log = logging.getLogger("pipelines.refexp")
 
@@ -69,9 +68,7 @@ SCENE_COLUMNS = ["scene_id", "split", "level", "distribution", "seed", "image_he
                  "top_rgb", "objects"]
 
 
-def _abs(p: str | Path) -> Path:
-    q = Path(p)
-    return q if q.is_absolute() else ROOT / q
+_abs = repo_path  # one definition: pipelines.config.repo_path
 
 
 def thresholds(cfg: DictConfig):

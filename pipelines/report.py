@@ -31,7 +31,7 @@ from pathlib import Path
 import pandas as pd
 from omegaconf import DictConfig
 
-from pipelines.config import ROOT, stage_main
+from pipelines.config import repo_path, stage_main
 
 log = logging.getLogger("pipelines.report")
 
@@ -50,9 +50,7 @@ def wilson(successes: int, n: int, level: float = 0.95) -> tuple[float, float]:
     return (round(max(0.0, centre - half), 4), round(min(1.0, centre + half), 4))
 
 
-def _abs(p: str) -> Path:
-    q = Path(p)
-    return q if q.is_absolute() else ROOT / q
+_abs = repo_path  # one definition: pipelines.config.repo_path
 
 
 def task_level_table(df: pd.DataFrame, task_order: Sequence[str], level_order: Sequence[str],

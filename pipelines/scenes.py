@@ -36,13 +36,12 @@ import time
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from pipelines.config import ROOT, stage_main, world_config
+from pipelines.config import repo_path, stage_main, world_config
 
 log = logging.getLogger("pipelines.scenes")
 
@@ -67,9 +66,7 @@ class Part:
         return range(self.seed_start, self.seed_start + self.scenes)
 
 
-def _abs(p: str | Path) -> Path:
-    q = Path(p)
-    return q if q.is_absolute() else ROOT / q
+_abs = repo_path  # one definition: pipelines.config.repo_path
 
 
 def parts(cfg: DictConfig) -> list[Part]:

@@ -44,20 +44,17 @@ import math
 import time
 from collections import Counter
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from pipelines.config import ROOT, ConfigError, stage_main, world_config
+from pipelines.config import ConfigError, repo_path, stage_main, world_config
 
 log = logging.getLogger("pipelines.train_actor")
 
 
-def _abs(p: str | Path) -> Path:
-    q = Path(p)
-    return q if q.is_absolute() else ROOT / q
+_abs = repo_path  # one definition: pipelines.config.repo_path
 
 
 def model_config(cfg: DictConfig):

@@ -56,7 +56,7 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from pipelines.config import ROOT, stage_main
+from pipelines.config import ROOT, repo_path, stage_main
 from pipelines.pretrain_vision import with_group  # noqa: F401 - one definition; importers use train_gcmp.with_group too
 
 log = logging.getLogger("pipelines.train_gcmp")
@@ -66,9 +66,7 @@ COLUMNS = ["image", "scene_id", "ref_exp", "coordinates", "kind", "complexity", 
            "target_indices"]
 
 
-def _abs(p: str | Path) -> Path:
-    q = Path(p)
-    return q if q.is_absolute() else ROOT / q
+_abs = repo_path  # one definition: pipelines.config.repo_path
 
 
 # ------------------------------------------------------------------------------ data

@@ -47,21 +47,18 @@ import dataclasses
 import logging
 import time
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from pipelines.config import ROOT, stage_main
+from pipelines.config import ROOT, repo_path, stage_main
 from pipelines.pretrain_vision import with_group
 
 log = logging.getLogger("pipelines.train_reward")
 
 
-def _abs(p: str | Path) -> Path:
-    q = Path(p)
-    return q if q.is_absolute() else ROOT / q
+_abs = repo_path  # one definition: pipelines.config.repo_path
 
 
 def model_config(cfg: DictConfig, episodes: Sequence = ()):
