@@ -1,15 +1,17 @@
 """DVC as its users use it, over the smoke experiment in a fresh clone (slow: ~6-10 min on 2 cores).
 
 After ``dvc repro`` the workspace is clean; one parameter dirties only its stage and what depends on
-it; ``dvc exp show --only-changed`` fits a 160-column terminal for a one-key experiment; the headline
-metrics are the declared ones; ``dvc plots show`` renders with no network (headless Chromium); a sweep
-goes through DVC's own queue (``dvc exp run --queue`` + ``dvc queue start -j 2``).
+it; ``dvc exp show --only-changed`` shows a one-key experiment's parameters and metrics whole in 160
+columns; the headline metrics are the declared ones; ``dvc plots show`` renders with no network
+(headless Chromium); a sweep goes through DVC's own queue (``dvc exp run --queue`` + ``dvc queue start -j 2``).
 
 The clone is of the committed HEAD (uncommitted edits are not in it).
 """
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import os
 import re
@@ -122,15 +124,51 @@ def _exp_show_lines(repo: Path) -> list[str]:
     return out.splitlines()
 
 
-def test_one_key_experiment_fits_a_160_column_terminal(repo):
+def _dependants(repo: Path, stage: str) -> set[str]:
+    """Every stage downstream of ``stage`` in DVC's own graph (its edges point from a stage to what it needs)."""
+    import networkx as nx
+    from dvc.repo import Repo
+
+    with Repo(str(repo)) as r:
+        g = r.index.graph
+        node = next(s for s in g if getattr(s, "name", None) == stage)
+        return {s.name for s in nx.ancestors(g, node)}
+
+
+def _dep_paths(repo: Path) -> set[str]:
+    from dvc.repo import Repo
+
+    with Repo(str(repo)) as r:
+        return {str(d.def_path) for st in r.index.stages for d in st.deps}
+
+
+def test_one_key_experiment_reads_whole_in_a_160_column_terminal(repo):
+    """A one-key model experiment reruns its stage and exactly what depends on it; in 160 columns
+    `dvc exp show --only-changed` shows every changed parameter and metric whole (header and every
+    value). DVC folds the trailing dependency-hash columns (38-character md5s of `models/reward`,
+    `reports/eval`) into one "…" column when they do not fit: that is the only ellipsis allowed."""
     ran = sh(repo, DVC, "exp", "run", *SMOKE, "-S", "reward.train.max_steps=20", "--name", "reward20").stdout
-    assert re.findall(r"Running stage '([^']+)'", ran) == ["train_reward"], ran  # it and nothing else
+    stages = re.findall(r"Running stage '([^']+)'", ran)
+    assert stages[:1] == ["train_reward"], ran
+    assert set(stages) == {"train_reward"} | _dependants(repo, "train_reward"), ran  # it and its dependants only
     lines = _exp_show_lines(repo)
     text = "\n".join(lines)
-    assert "reward20" in text and "reward.train.max_steps" in text
     assert max(len(line) for line in lines) <= 160, text
-    assert "…" not in text, text  # no column squeezed to an ellipsis
-    assert re.search(r"reward\.agreement", text), text
+    assert not re.search(r"…\S|\S…", text), text  # no header or value cut short; only a folded column
+    rows = list(csv.DictReader(io.StringIO(sh(repo, DVC, "exp", "show", "--only-changed", "--csv").stdout)))
+    deps = _dep_paths(repo)
+    shown = [c for c in rows[0] if c not in deps and c not in ("Experiment", "rev", "typ", "Created", "State",
+                                                                  "Executor")]
+    assert "reward.train.max_steps" in shown and "reward.agreement" in shown, shown
+    for col in shown:
+        assert col in text, (col, text)
+    for row in rows:
+        name = row["Experiment"] or row["rev"]
+        line = next(ln for ln in lines if re.search(rf"(^|[\s\[]){re.escape(name)}($|[\s\]])", ln))
+        cells = line.split()
+        for col in shown:
+            if row[col] not in ("", "-"):
+                assert row[col] in cells, (name, col, row[col], line)
     diff = sh(repo, DVC, "metrics", "diff", "HEAD", "reward20").stdout
     assert "reward.agreement" in diff or "reward.ood_agreement" in diff or diff.strip() == "", diff
 
