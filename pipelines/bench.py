@@ -177,8 +177,7 @@ def bench_planning() -> dict:
         scorer.fit(docs)
         out["scorers"][method] = {"ms_per_query": round(retrieval.measure_latency(scorer, queries), 3)}
     # the full RAMP query: rewrite + TF-IDF coarse top-5 + sentence-embedding rerank to top-2
-    from pipelines.index import suite_vocabulary
-    from pipelines.planning.rewriter import OfflineRewriter
+    from pipelines.planning.rewriter import OfflineRewriter, suite_vocabulary
 
     full = retrieval.Retriever(programs, retrieval.RetrievalConfig(), rewriter=OfflineRewriter(suite_vocabulary()))
     full.retrieve(queries[0])  # loads the sentence model and caches the template vectors
@@ -276,7 +275,6 @@ def main(argv: list[str] | None = None) -> int:
                   **{k: v for k, v in bench_captioner_reward(threads=threads).items() if k != "threads"}}
     else:
         from pipelines.datasets.demos import bench_demos
-        from pipelines.refexp import bench_refexp
 
         result = {"benchmark": "data", **meta, "refexp": bench_refexp(200),
                   "demos": bench_demos(max(10, args.episodes))}
@@ -284,6 +282,46 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps(result, indent=1))
     print(f"wrote {path}", file=sys.stderr)
     return 0
+
+
+
+def bench_refexp(n: int = 200, seed_start: int = 90000) -> dict[str, Any]:
+    """Throughput of the two data stages on ``n`` fresh L1 scenes, in a temporary folder.
+
+    Returns scenes/s of the ``scenes`` stage (sampling, World build, settle, two cameras RGB +
+    segmentation, PNG encoding, parquet), triplets/s of the ``refexp`` stage (reading the scenes,
+    verifying every candidate, writing parquet + arrow + card), the end-to-end triplets/s, and
+    bytes per triplet. ``pipelines.bench data`` calls it; seeds ``seed_start..`` stay below 100000.
+    """
+    import tempfile
+
+    from pipelines import refexp, scenes
+    from pipelines.config import compose
+
+    if n < 1 or seed_start + n > 100000:
+        raise ValueError(f"bench_refexp: need n >= 1 and seed_start + n <= 100000, got {n}, {seed_start}")
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = compose([f"scenes.out_dir={tmp}/scenes", f"scenes.metrics={tmp}/scenes.json",
+                       f"refexp.scenes_dir={tmp}/scenes", f"refexp.out_dir={tmp}/refexp",
+                       f"refexp.metrics={tmp}/refexp.json"])
+        cfg.scenes.parts = {"bench": {"split": "train", "level": "L1", "scenes": int(n),
+                                      "seed_start": int(seed_start)}}
+        t = time.perf_counter()
+        sm = scenes.run(cfg)
+        t_scenes = time.perf_counter() - t
+        t = time.perf_counter()
+        rm = refexp.run(cfg)
+        t_refexp = time.perf_counter() - t
+    trip = rm["triplets"]
+    return {"scenes": n, "triplets": trip,
+            "scenes_per_s": round(n / t_scenes, 2),
+            "triplets_per_s": round(trip / t_refexp, 1),
+            "end_to_end_triplets_per_s": round(trip / (t_scenes + t_refexp), 1),
+            "triplets_per_scene": round(trip / n, 2),
+            "bytes_per_triplet_parquet": round(rm["bytes"]["parquet"] / max(1, trip), 1),
+            "bytes_per_triplet_arrow": round(rm["bytes"]["arrow"] / max(1, trip), 1),
+            "bytes_per_scene": round(sm["bytes"] / n, 1),
+            "ambiguous_fraction": rm["ambiguous_fraction"]}
 
 
 if __name__ == "__main__":

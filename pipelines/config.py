@@ -163,6 +163,20 @@ def repo_path(p: str | Path) -> Path:
     return q if q.is_absolute() else ROOT / q
 
 
+def with_group(cfg: DictConfig, group: str, option: str = "default") -> DictConfig:
+    """``cfg`` with ``conf/<group>/<option>.yaml`` added when ``cfg`` lacks the group (a config composed
+    from another root, an old params.yaml, a test's hand-made config); a config that has it is returned as is.
+
+    >>> full = compose(); cfg = compose(); _ = cfg.pop("gcmp")
+    >>> with_group(cfg, "gcmp").gcmp == full.gcmp, with_group(full, "gcmp") is full
+    (True, True)
+    """
+    if group in cfg:
+        return cfg
+    merged = OmegaConf.merge(cfg, {group: OmegaConf.load(CONF_DIR / group / f"{option}.yaml")})
+    return OmegaConf.create(OmegaConf.to_container(merged, resolve=True))
+
+
 def stage_main(run: Callable[[DictConfig], dict], argv: Sequence[str] | None = None,
                headline: Callable[[DictConfig, dict], Any] | None = None,
                omp_wait_policy: str | None = None) -> int:

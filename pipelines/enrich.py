@@ -95,10 +95,9 @@ def episodes(cfg: DictConfig) -> list[tuple[str, str, int]]:
 def retrieval_accuracy(cfg: DictConfig, rows: Sequence[dict]) -> dict:
     """RAMP's top-1 / top-k task accuracy on the original and on the reworded instructions, overall and
     per task (the agents' retrieval config)."""
-    from pipelines.index import suite_vocabulary
     from pipelines.planning.codebase import load_codebase
     from pipelines.planning.retrieval import RetrievalConfig, Retriever
-    from pipelines.planning.rewriter import OfflineRewriter
+    from pipelines.planning.rewriter import OfflineRewriter, suite_vocabulary
 
     rc = OmegaConf.to_container(cfg.retrieval, resolve=True)
     rc["doc_fields"] = tuple(rc.get("doc_fields", ("instruction", "annotation")))

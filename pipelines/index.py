@@ -14,6 +14,7 @@ Commands:
     python -m pipelines.index index.episodes=10 index.lambdas=[0,0.25,1]
 
 Example:
+    >>> from pipelines.planning.rewriter import suite_vocabulary
     >>> vocab = suite_vocabulary()
     >>> "red swirl" in vocab.textures and "L-shaped block" in vocab.shapes
     True
@@ -34,17 +35,6 @@ log = logging.getLogger("pipelines.index")
 
 
 _abs = repo_path  # one definition: pipelines.config.repo_path
-
-
-def suite_vocabulary():
-    """The rewriter's vocabulary: every shape and texture name the suites can say."""
-    from pipelines.planning.rewriter import Vocabulary
-    from pipelines.sim import textures as tex
-    from pipelines.sim.shapes import SHAPES
-
-    shapes = sorted({s.display for s in SHAPES.values()} | {"object", "objects"})
-    textures = sorted({tex.get_texture(t).display for t in tex.texture_names()})
-    return Vocabulary(shapes=shapes, textures=textures)
 
 
 def sample_instructions(suite_name: str, episodes: int, seed_start: int) -> list[tuple[str, str]]:
@@ -86,7 +76,7 @@ def run(cfg: DictConfig) -> dict:
     """Build the indexes and measure retrieval accuracy; returns the metrics dict."""
     from pipelines.planning.codebase import load_codebase, manifest, program_document
     from pipelines.planning.retrieval import Retriever, SbertScorer, load_sentence_model
-    from pipelines.planning.rewriter import OfflineRewriter
+    from pipelines.planning.rewriter import OfflineRewriter, suite_vocabulary
 
     ic = cfg.index
     programs = load_codebase(_abs(ic.codebase))

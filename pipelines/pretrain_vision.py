@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from pipelines.config import CONF_DIR, repo_path, stage_main
+from pipelines.config import repo_path, stage_main, with_group
 
 log = logging.getLogger("pipelines.pretrain_vision")
 
@@ -54,14 +54,6 @@ COLUMNS = ["scene_id", "level", "distribution", "top_rgb", "top_seg", "objects"]
 
 
 _abs = repo_path  # one definition: pipelines.config.repo_path
-
-
-def with_group(cfg: DictConfig, group: str, option: str = "default") -> DictConfig:
-    """``cfg`` with ``conf/<group>/<option>.yaml`` added when the root defaults do not list the group yet."""
-    if group in cfg:
-        return cfg
-    merged = OmegaConf.merge(cfg, {group: OmegaConf.load(CONF_DIR / group / f"{option}.yaml")})
-    return OmegaConf.create(OmegaConf.to_container(merged, resolve=True))
 
 
 class SceneTensors:

@@ -54,8 +54,7 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from pipelines.config import ROOT, repo_path, stage_main
-from pipelines.pretrain_vision import with_group
+from pipelines.config import ROOT, repo_path, stage_main, with_group
 
 log = logging.getLogger("pipelines.train_captioner")
 
@@ -216,22 +215,12 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         code_hash,
         load_demo_episodes,
         renamable_classes,
-        schedule_fields,
         sidecar_hash,
         slot_caption_targets,
         split_by_task,
         tower_names,
     )
-    from pipelines.models.training import (
-        EpochSampler,
-        LearningCurve,
-        NonFiniteLossError,
-        TrainConfig,
-        Trainer,
-        fingerprint,
-        phase_summary,
-        trainable_summary,
-    )
+    from pipelines.models.training import EpochSampler, Phase, TrainConfig, train_phases, trainable_summary
 
     cfg = with_group(cfg, "captioner")
     cc = cfg.captioner
@@ -349,47 +338,26 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                "data": sidecar_hash(demos) + (sidecar_hash(ravens) if ravens_test else ""),
                "code": code_hash(*code_modules()), "clips": bool(cc.clips),
                "test_per_task": int(cc.test_per_task)}
-    ckpt = _abs(cc.checkpoint_dir)
-    curve = LearningCurve()
-    phases: dict[str, Any] = {}
-    steps_done = 0
-    trainer = None
-    if tc is not None:
-        fp = fingerprint({**base_fp, "train": schedule_fields(tc)})
-        trainer = Trainer("captioner", model, tc, loss_fn, make_batch_fn(tc), eval_fn=eval_fn,
-                          checkpoint_dir=ckpt / "base", phase="base", fingerprint=fp)
-        res = trainer.fit()
-        if not res.ok:
-            raise NonFiniteLossError(res.message)
-        model = trainer.unwrapped
-        curve.extend(res.curve)
-        steps_done = res.step
-        phases["base"] = phase_summary(res, tc, trainer.world, model)
+    train_modules = tuple(t for t in lc["train_modules"] if mcfg.slots or t not in SLOT_MODULES)
+    plan = [Phase("base", tc, make_batch_fn(tc))] if tc is not None else []
     if ltc is not None:
-        train_modules = tuple(t for t in lc["train_modules"] if mcfg.slots or t not in SLOT_MODULES)
-        apply_lora(model, int(lc["r"]), int(lc["alpha"]), float(lc["dropout"]), tuple(lc["target_modules"]),
-                   train_modules)
-        fp = fingerprint({**base_fp, "base": phases.get("base", {}).get("steps"),
-                          "base_train": schedule_fields(tc) if tc else None,
-                          "lora": {k2: v for k2, v in lc.items() if k2 != "train"},
-                          "train": schedule_fields(ltc)})
-        trainer = Trainer("captioner", model, ltc, loss_fn, make_batch_fn(ltc), eval_fn=eval_fn,
-                          checkpoint_dir=ckpt / "lora", phase="lora", step_offset=steps_done, fingerprint=fp)
-        res = trainer.fit()
-        if not res.ok:
-            raise NonFiniteLossError(res.message)
-        model = trainer.unwrapped
-        curve.extend(res.curve)
-        phases["lora"] = phase_summary(res, ltc, trainer.world, model)
+        plan.append(Phase("lora", ltc, make_batch_fn(ltc), fingerprint={"lora": {k2: v for k2, v in lc.items()
+                                                                                  if k2 != "train"}},
+                          prepare=lambda m: apply_lora(m, int(lc["r"]), int(lc["alpha"]), float(lc["dropout"]),
+                                                       tuple(lc["target_modules"]), train_modules)))
+    trained = train_phases("captioner", model, plan, loss_fn, checkpoint_dir=_abs(cc.checkpoint_dir),
+                           fingerprint_base=base_fp, eval_fn=eval_fn)
+    model, curve, phases = trained.model, trained.curve, trained.phases
+    if "lora" in phases:
         phases["lora"]["trainable_names_sample"] = trainable_names(model)[:6]
-    if trainer is not None and not trainer.is_main:
+    if not trained.is_main:
         return {}
 
     # -- evaluation
     model.eval()
     metrics: dict[str, Any] = {
         "profile": cfg.get("profile", "default"),
-        "train": {"phases": phases, "minutes": round(sum(p["minutes"] for p in phases.values()), 2),
+        "train": {"phases": phases, "minutes": trained.minutes,
                   "episodes": len(train_eps), "examples": len(examples), "vocabulary": len(tok),
                   "image_tokens": model.image_tokens, **trainable_summary(model)},
         "keyframes": {name: keyframe_stats(eps) for name, eps in sets.items()},

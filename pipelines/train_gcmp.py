@@ -56,8 +56,7 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from pipelines.config import ROOT, repo_path, stage_main
-from pipelines.pretrain_vision import with_group  # noqa: F401 - one definition; importers use train_gcmp.with_group too
+from pipelines.config import ROOT, repo_path, stage_main, with_group
 
 log = logging.getLogger("pipelines.train_gcmp")
 
@@ -249,9 +248,10 @@ def val_metrics(model, rows: RefexpRows, cells, batch_size: int) -> dict[str, fl
     return out
 
 
-def _phase(cfg: DictConfig, name: str, model, rows: RefexpRows, cells, val: RefexpRows | None, val_cells,
-           step_offset: int, param_groups=None):
-    from pipelines.models.training import TrainConfig, Trainer, fingerprint, schedule_fields
+def _phase(cfg: DictConfig, name: str, rows: RefexpRows, cells, **kw):
+    """:class:`~pipelines.models.training.Phase` ``name`` (``base`` | ``adapt``): its config, the training
+    rows of its kinds, their batches; ``kw``: ``prepare`` / ``param_groups`` of the phase."""
+    from pipelines.models.training import Phase, TrainConfig
 
     pc = cfg.gcmp[name]
     tc = TrainConfig.from_dict(OmegaConf.to_container(pc.train, resolve=True))
@@ -259,28 +259,9 @@ def _phase(cfg: DictConfig, name: str, model, rows: RefexpRows, cells, val: Refe
     sub = rows.select(kinds=kinds)
     if not len(sub):
         raise ValueError(f"gcmp.{name}.kinds {kinds}: no training rows of these kinds")
-    eval_bs = int(cfg.gcmp.eval.batch_size)
-
-    def eval_fn(m, step):
-        return val_metrics(m, val, val_cells, eval_bs) if val is not None else {}
-
-    fp = fingerprint({"model": OmegaConf.to_container(cfg.gcmp.model, resolve=True), "phase": name,
-                      "lora": OmegaConf.to_container(cfg.gcmp.lora, resolve=True),
-                      "kinds": kinds, "rows": len(sub), "seed": int(cfg.gcmp.seed),
-                      "train": schedule_fields(tc),
-                      "prev": step_offset})
-    trainer = Trainer("gcmp", model, tc, gcmp_loss, Batches(sub, cells, tc.batch_size, tc.seed),
-                      param_groups=param_groups, eval_fn=eval_fn,
-                      checkpoint_dir=_abs(cfg.gcmp.checkpoint_dir) / name, phase=name, step_offset=step_offset,
-                      fingerprint=fp)
-    log.info("gcmp phase %s: %d rows (%s), %d trainable parameters", name, len(sub), ",".join(kinds),
-             sum(p.numel() for p in model.parameters() if p.requires_grad))
-    result = trainer.fit()
-    if not result.ok:
-        from pipelines.models.training import NonFiniteLossError
-
-        raise NonFiniteLossError(result.message)
-    return trainer, result
+    log.info("gcmp phase %s: %d rows (%s), %d steps", name, len(sub), ",".join(kinds), tc.max_steps)
+    return Phase(name, tc, Batches(sub, cells, tc.batch_size, tc.seed),
+                 fingerprint={"kinds": kinds, "rows": len(sub)}, **kw)
 
 
 def lora_param_groups(model, cfg: DictConfig) -> list[dict[str, Any]]:
@@ -427,7 +408,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
     from pipelines.datasets.scenes import staged_output, write_json
     from pipelines.models.gcmp import apply_lora
-    from pipelines.models.training import LearningCurve, trainable_summary
+    from pipelines.models.training import train_phases
 
     cfg = with_group(cfg, "gcmp")
     gc = cfg.gcmp
@@ -445,32 +426,27 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     log.info("tower features of %d + %d images in %.1f s", len(train.images) if cache else 0, len(val.images),
              time.perf_counter() - t)
 
-    curve = LearningCurve()
-    phases: dict[str, Any] = {}
-    offset = 0
-    trainer = None
-    if gc.base.enabled:
-        trainer, res = _phase(cfg, "base", model, train, train_cells, val, val_cells, offset)
-        model = trainer.unwrapped
-        curve.extend(res.curve)
-        phases["base"] = {**res.summary(trainer.config, trainer.world), **trainable_summary(model)}
-        offset = res.step
     lc = gc.lora
-    model = apply_lora(model, int(lc.r), int(lc.alpha), float(lc.dropout), list(lc.target_modules),
-                       list(lc.train_modules))
-    trainer, res = _phase(cfg, "adapt", model, train, train_cells, val, val_cells, offset,
-                          lora_param_groups(model, cfg))
-    model = trainer.unwrapped
-    curve.extend(res.curve)
-    phases["adapt"] = {**res.summary(trainer.config, trainer.world), **trainable_summary(model)}
-    if not trainer.is_main:
+    plan = [_phase(cfg, "base", train, train_cells)] if gc.base.enabled else []
+    plan.append(_phase(cfg, "adapt", train, train_cells,
+                       prepare=lambda m: apply_lora(m, int(lc.r), int(lc.alpha), float(lc.dropout),
+                                                    list(lc.target_modules), list(lc.train_modules)),
+                       param_groups=lambda m: lora_param_groups(m, cfg)))
+    eval_bs = int(gc.eval.batch_size)
+    trained = train_phases("gcmp", model, plan, gcmp_loss, checkpoint_dir=_abs(gc.checkpoint_dir),
+                           fingerprint_base={"model": OmegaConf.to_container(gc.model, resolve=True),
+                                             "lora": OmegaConf.to_container(lc, resolve=True),
+                                             "seed": int(gc.seed)},
+                           eval_fn=lambda m, step: val_metrics(m, val, val_cells, eval_bs))
+    model, curve, phases = trained.model, trained.curve, trained.phases
+    if not trained.is_main:
         return {}
     model.eval()
     ev = evaluate(cfg, model)
     metrics: dict[str, Any] = {
         "profile": cfg.get("profile", "default"),
         **headline(ev),
-        "train_minutes": round(sum(p["minutes"] for p in phases.values()), 2),
+        "train_minutes": trained.minutes,
         "phases": phases,
         "stage_minutes": round((time.perf_counter() - t_start) / 60, 2),
         **ev,

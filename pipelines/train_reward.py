@@ -52,8 +52,7 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from pipelines.config import ROOT, repo_path, stage_main
-from pipelines.pretrain_vision import with_group
+from pipelines.config import ROOT, repo_path, stage_main, with_group
 
 log = logging.getLogger("pipelines.train_reward")
 
@@ -198,21 +197,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         code_hash,
         renamable_classes,
         reward_examples,
-        schedule_fields,
         sidecar_hash,
         swapped_examples,
     )
     from pipelines.models.reward import RewardModel, apply_lora, build_tokenizer
-    from pipelines.models.training import (
-        EpochSampler,
-        LearningCurve,
-        NonFiniteLossError,
-        TrainConfig,
-        Trainer,
-        fingerprint,
-        phase_summary,
-        trainable_summary,
-    )
+    from pipelines.models.training import EpochSampler, Phase, TrainConfig, train_phases, trainable_summary
 
     cfg = with_group(cfg, "reward")
     rc = cfg.reward
@@ -307,38 +296,16 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                "more_suites": OmegaConf.to_container(rc.get("more_suites") or {}, resolve=True),
                "code": code_hash(*code_modules()), "extended": bool(rc.extended),
                "test_per_task": int(rc.test_per_task), "val_per_task": int(rc.get("val_per_task", 0))}
-    ckpt = _abs(rc.checkpoint_dir)
-    curve = LearningCurve()
-    phases: dict[str, Any] = {}
-    steps_done = 0
-    trainer = None
-    if tc is not None:
-        fp = fingerprint({**base_fp, "train": schedule_fields(tc)})
-        trainer = Trainer("reward", model, tc, loss_fn, make_batch_fn(tc), eval_fn=eval_fn,
-                          checkpoint_dir=ckpt / "base", phase="base", fingerprint=fp)
-        res = trainer.fit()
-        if not res.ok:
-            raise NonFiniteLossError(res.message)
-        model = trainer.unwrapped
-        curve.extend(res.curve)
-        steps_done = res.step
-        phases["base"] = phase_summary(res, tc, trainer.world, model)
+    plan = [Phase("base", tc, make_batch_fn(tc))] if tc is not None else []
     if ltc is not None:
-        apply_lora(model, int(lc["r"]), int(lc["alpha"]), float(lc["dropout"]), tuple(lc["target_modules"]),
-                   tuple(lc["train_modules"]))
-        fp = fingerprint({**base_fp, "base_steps": steps_done,
-                          "base_train": schedule_fields(tc) if tc else None,
-                          "lora": {k: v for k, v in lc.items() if k != "train"},
-                          "train": schedule_fields(ltc)})
-        trainer = Trainer("reward", model, ltc, loss_fn, make_batch_fn(ltc), eval_fn=eval_fn,
-                          checkpoint_dir=ckpt / "lora", phase="lora", step_offset=steps_done, fingerprint=fp)
-        res = trainer.fit()
-        if not res.ok:
-            raise NonFiniteLossError(res.message)
-        model = trainer.unwrapped
-        curve.extend(res.curve)
-        phases["lora"] = phase_summary(res, ltc, trainer.world, model)
-    if trainer is not None and not trainer.is_main:
+        plan.append(Phase("lora", ltc, make_batch_fn(ltc), fingerprint={"lora": {k: v for k, v in lc.items()
+                                                                                  if k != "train"}},
+                          prepare=lambda m: apply_lora(m, int(lc["r"]), int(lc["alpha"]), float(lc["dropout"]),
+                                                       tuple(lc["target_modules"]), tuple(lc["train_modules"]))))
+    trained = train_phases("reward", model, plan, loss_fn, checkpoint_dir=_abs(rc.checkpoint_dir),
+                           fingerprint_base=base_fp, eval_fn=eval_fn)
+    model, curve, phases = trained.model, trained.curve, trained.phases
+    if not trained.is_main:
         return {}
 
     # -- evaluation
@@ -346,7 +313,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     bs = int(rc.eval_batch_size)
     metrics: dict[str, Any] = {
         "profile": cfg.get("profile", "default"),
-        "train": {"phases": phases, "minutes": round(sum(p["minutes"] for p in phases.values()), 2),
+        "train": {"phases": phases, "minutes": trained.minutes,
                   "episodes": len(train_eps), "pairs": len(train_ex), "vocabulary": len(tok),
                   **trainable_summary(model)},
         "train_agreement": agreement(model, cache, "train", train_eps, reward_examples(train_eps), bs).get("agreement"),

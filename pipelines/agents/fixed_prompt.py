@@ -48,9 +48,8 @@ class FixedPromptAgent(RampAgent):
 
     def _example_set(self, name: str, field: str, examples) -> tuple[list, Any]:
         """(the fixed examples, a matcher ranking only them), checked against the codebase."""
-        from pipelines.index import suite_vocabulary
         from pipelines.planning.retrieval import RetrievalConfig, Retriever
-        from pipelines.planning.rewriter import OfflineRewriter
+        from pipelines.planning.rewriter import OfflineRewriter, suite_vocabulary
 
         ids = list(examples)
         if not ids:

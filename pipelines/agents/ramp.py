@@ -41,12 +41,11 @@ class RampAgent:
     def __init__(self, name: str = "ramp", codebase: str = "codebase", perceptor: str = "ground_truth",
                  retrieval: dict | None = None, llm: dict | None = None, ablation: str = "none",
                  max_actions: int = 30, timeout_s: float = 20.0, prompt_images: bool = False):
-        from pipelines.index import suite_vocabulary
         from pipelines.perception import make_perceptor
         from pipelines.planning.codebase import load_codebase
         from pipelines.planning.llm import make_backend
         from pipelines.planning.retrieval import RetrievalConfig, Retriever
-        from pipelines.planning.rewriter import OfflineRewriter
+        from pipelines.planning.rewriter import OfflineRewriter, suite_vocabulary
 
         if ablation not in ABLATIONS:
             raise ValueError(f"agent.ablation must be one of {ABLATIONS}, got {ablation!r}")

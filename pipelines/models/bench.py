@@ -28,7 +28,7 @@ import numpy as np
 
 def _cfg():
     from pipelines.config import compose
-    from pipelines.pretrain_vision import with_group
+    from pipelines.config import with_group
 
     return with_group(with_group(compose(), "pretrain_vision"), "gcmp")
 

@@ -688,6 +688,99 @@ def phase_summary(result: TrainResult, config: TrainConfig, world: int, model: t
     return {**result.summary(config, world), **trainable_summary(model)}
 
 
+@dataclass
+class Phase:
+    """One phase of a model stage's training (the stages' recipe: a ``base`` phase, then LoRA).
+
+    ``prepare(model)`` runs first (e.g. wraps the model with LoRA; it may return the wrapped model);
+    ``param_groups(model)`` gives the optimizer's groups (default: decay / no decay); ``fingerprint``
+    holds this phase's own fields of the resume fingerprint (the budget's fields are added).
+    """
+
+    name: str
+    config: TrainConfig
+    batch_fn: Callable[[int, int, int], Any]
+    prepare: Callable[[torch.nn.Module], torch.nn.Module | None] | None = None
+    param_groups: Callable[[torch.nn.Module], list[dict[str, Any]]] | None = None
+    fingerprint: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class PhasedRun:
+    """What :func:`train_phases` leaves: the trained (unwrapped) model, one learning curve over every
+    phase (one x axis), each phase's :func:`phase_summary`, and the last phase's trainer (``is_main``)."""
+
+    model: torch.nn.Module
+    curve: LearningCurve
+    phases: dict[str, dict[str, Any]]
+    trainer: Trainer | None
+
+    @property
+    def is_main(self) -> bool:
+        return self.trainer is None or self.trainer.is_main
+
+    @property
+    def minutes(self) -> float:
+        return round(sum(p["minutes"] for p in self.phases.values()), 2)
+
+
+def train_phases(name: str, model: torch.nn.Module, phases: Sequence[Phase],
+                 loss_fn: Callable[[torch.nn.Module, Any], Any], *, checkpoint_dir: str | Path,
+                 fingerprint_base: dict[str, Any] | None = None,
+                 eval_fn: Callable[[torch.nn.Module, int], dict[str, float]] | None = None) -> PhasedRun:
+    """Run ``phases`` one after the other on ``model``: the loop every model stage shares.
+
+    Each phase trains with its own :class:`Trainer` (checkpoints in ``checkpoint_dir/<phase>/``, steps
+    counted on from the previous phase in the curve) and a resume fingerprint made of
+    ``fingerprint_base``, the phase's own fields, its budget (:func:`schedule_fields`) and the budgets
+    and steps of the phases before it, so a changed earlier phase never resumes a later one. A
+    non-finite loss raises :class:`NonFiniteLossError` naming the phase and step.
+
+    >>> import tempfile
+    >>> m = torch.nn.Linear(2, 1); xs = torch.randn(32, 2); ys = xs.sum(1, keepdim=True)
+    >>> def batches(step, rank, world):
+    ...     i = EpochSampler(32, 8, seed=0).indices(step, rank, world)
+    ...     return xs[i], ys[i]
+    >>> cfg = TrainConfig(max_steps=5, lr=0.05, warmup_steps=0, progress=False, threads=None)
+    >>> def freeze_bias(model):
+    ...     model.bias.requires_grad_(False)
+    >>> run = train_phases("demo", m, [Phase("base", cfg, batches), Phase("lora", cfg, batches, freeze_bias)],
+    ...                    lambda mod, b: torch.nn.functional.mse_loss(mod(b[0]), b[1]),
+    ...                    checkpoint_dir=tempfile.mkdtemp())
+    >>> list(run.phases), [run.phases[p]["steps"] for p in run.phases], run.curve.rows[-1]["step"]
+    (['base', 'lora'], [5, 5], 10)
+    """
+    if not phases:
+        raise ValueError(f"{name}: no training phase (every phase is disabled)")
+    names = [p.name for p in phases]
+    if len(set(names)) != len(names):
+        raise ValueError(f"{name}: phase names must differ, got {names}")
+    curve = LearningCurve()
+    summaries: dict[str, dict[str, Any]] = {}
+    before: list[dict[str, Any]] = []  # the phases already trained: their budgets and steps
+    offset = 0
+    trainer = None
+    for ph in phases:
+        if ph.prepare is not None:
+            out = ph.prepare(model)
+            model = out if out is not None else model
+        fp = fingerprint({**(fingerprint_base or {}), **ph.fingerprint, "phase": ph.name,
+                          "train": schedule_fields(ph.config), "before": before})
+        trainer = Trainer(name, model, ph.config, loss_fn, ph.batch_fn,
+                          param_groups=ph.param_groups(model) if ph.param_groups else None, eval_fn=eval_fn,
+                          checkpoint_dir=Path(checkpoint_dir) / ph.name, phase=ph.name, step_offset=offset,
+                          fingerprint=fp)
+        res = trainer.fit()
+        if not res.ok:
+            raise NonFiniteLossError(f"{name}, phase {ph.name}: {res.message}")
+        model = trainer.unwrapped
+        curve.extend(res.curve)
+        summaries[ph.name] = phase_summary(res, ph.config, trainer.world, model)
+        before.append({"phase": ph.name, "train": schedule_fields(ph.config), "steps": res.step})
+        offset += res.step
+    return PhasedRun(model, curve, summaries, trainer)
+
+
 def trainable_summary(model: torch.nn.Module) -> dict[str, int]:
     """Parameter counts: total and trainable."""
     total = sum(p.numel() for p in model.parameters())

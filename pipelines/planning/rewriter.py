@@ -264,3 +264,17 @@ def _first_line(reply: str) -> str:
         if line:
             return line
     return ""
+
+
+def suite_vocabulary() -> Vocabulary:
+    """The rewriter's vocabulary: every shape and texture name the suites can say.
+
+    >>> v = suite_vocabulary(); "red" in v.textures and "L-shaped block" in v.shapes
+    True
+    """
+    from pipelines.sim import textures as tex
+    from pipelines.sim.shapes import SHAPES
+
+    shapes = sorted({s.display for s in SHAPES.values()} | {"object", "objects"})
+    textures = sorted({tex.get_texture(t).display for t in tex.texture_names()})
+    return Vocabulary(shapes=shapes, textures=textures)

@@ -415,6 +415,8 @@ def test_knowledge_table_covers_the_catalogue_affordances():
 
 
 def test_bench_refexp_reports_throughput():
-    out = refexp.bench_refexp(4)
+    from pipelines.bench import bench_refexp
+
+    out = bench_refexp(4)
     assert out["scenes"] == 4 and out["triplets"] > 0
     assert out["triplets_per_s"] > 0 and out["scenes_per_s"] > 0 and out["bytes_per_triplet_parquet"] > 0

@@ -18,7 +18,7 @@ PARTS = {
 
 def with_groups(cfg):
     """Add the model groups when the root defaults do not list them yet."""
-    from pipelines.pretrain_vision import with_group
+    from pipelines.config import with_group
 
     return with_group(with_group(cfg, "pretrain_vision"), "gcmp")
 

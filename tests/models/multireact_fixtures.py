@@ -47,8 +47,7 @@ def tiny_stage_cfg(group: str, demos: Path, tmp: Path, overrides: dict | None = 
     """The root config with ``conf/<group>/default.yaml``, every path under ``tmp`` and tiny sizes."""
     from omegaconf import OmegaConf
 
-    from pipelines.config import compose
-    from pipelines.pretrain_vision import with_group
+    from pipelines.config import compose, with_group
 
     cfg = with_group(compose(), group)
     g = cfg[group]

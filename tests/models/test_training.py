@@ -219,3 +219,60 @@ def test_accelerate_launch_two_cpu_processes(tmp_path):
     assert r0["weights"] == r1["weights"]  # gradients were averaged: both processes hold the same model
     ckpt = tmp_path / "ckpt" / "step_0000006"
     assert (ckpt / "rng_0.pt").exists() and (ckpt / "rng_1.pt").exists()
+
+
+# ------------------------------------------------------------------------------ the shared phase loop
+def _plan(base_steps: int = 6, lora_steps: int = 4):
+    from pipelines.models.training import Phase
+
+    def freeze_first(m):  # stands in for wrapping with LoRA: the second phase trains fewer weights
+        m[0].requires_grad_(False)
+        return m
+
+    return [Phase("base", _config(max_steps=base_steps), _batch_fn),
+            Phase("lora", _config(max_steps=lora_steps), _batch_fn, prepare=freeze_first, fingerprint={"r": 4})]
+
+
+def _same(a: torch.nn.Module, b: torch.nn.Module) -> bool:
+    wa, wb = _weights(a), _weights(b)
+    return wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
+
+
+def test_train_phases_runs_in_order_on_one_axis_and_resumes_finished_phases(tmp_path):
+    from pipelines.models.training import train_phases
+
+    run = train_phases("t", _model(), _plan(), _loss_fn, checkpoint_dir=tmp_path, fingerprint_base={"data": "a"})
+    assert list(run.phases) == ["base", "lora"] and run.is_main
+    assert [run.phases[p]["steps"] for p in run.phases] == [6, 4]
+    assert run.phases["lora"]["trainable"] < run.phases["base"]["trainable"]  # prepare ran before the phase
+    steps = [r["step"] for r in run.curve.rows]
+    assert steps == sorted(steps) and steps[-1] == 10  # the second phase counts on from the first
+    assert {r["phase"] for r in run.curve.rows} == {"base", "lora"}
+    again = train_phases("t", _model(), _plan(), _loss_fn, checkpoint_dir=tmp_path, fingerprint_base={"data": "a"})
+    assert [again.phases[p]["stopped_by"] for p in again.phases] == ["finished", "finished"]
+    assert _same(run.model, again.model)
+
+
+def test_a_changed_earlier_phase_never_resumes_a_later_one(tmp_path):
+    from pipelines.models.training import train_phases
+
+    train_phases("t", _model(), _plan(), _loss_fn, checkpoint_dir=tmp_path)
+    longer = train_phases("t", _model(), _plan(base_steps=8), _loss_fn, checkpoint_dir=tmp_path)
+    # base retrains (another budget); lora's checkpoints were made on top of the old base: not resumed
+    assert [longer.phases[p]["stopped_by"] for p in longer.phases] == ["max_steps", "max_steps"]
+    fresh = train_phases("t", _model(), _plan(base_steps=8), _loss_fn, checkpoint_dir=tmp_path / "fresh")
+    assert _same(longer.model, fresh.model)
+
+
+def test_train_phases_names_the_phase_of_a_non_finite_loss(tmp_path):
+    from pipelines.models.training import NonFiniteLossError, Phase, train_phases
+
+    def nan_loss(m, b):
+        return m(b[0]).sum() * float("nan")
+
+    with pytest.raises(NonFiniteLossError, match="phase base"):
+        train_phases("t", _model(), [Phase("base", _config(), _batch_fn)], nan_loss, checkpoint_dir=tmp_path)
+    with pytest.raises(ValueError, match="no training phase"):
+        train_phases("t", _model(), [], _loss_fn, checkpoint_dir=tmp_path)
+    with pytest.raises(ValueError, match="must differ"):
+        train_phases("t", _model(), [Phase("a", _config(), _batch_fn)] * 2, _loss_fn, checkpoint_dir=tmp_path)
