@@ -165,7 +165,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     import torch
 
     from pipelines.datasets.scenes import SceneStore, staged_output, write_json
-    from pipelines.models.training import TrainConfig, Trainer, fingerprint, schedule_fields, trainable_summary
+    from pipelines.models.training import Phase, TrainConfig, train_phases
     from pipelines.models.vision import VisionEncoder, dense_loss
 
     cfg = with_group(cfg, "pretrain_vision")
@@ -210,21 +210,16 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         return {f"val_{k}": acc[k] for k in ("texture_object_acc", "colour_object_acc", "shape_object_acc",
                                              "foreground_acc") if k in acc}
 
-    fp = fingerprint({"model": vcfg.to_dict(), "train": schedule_fields(tc),
-                      "augment": max_shift, "bg": bg_weight, "scenes": store.meta.get("config")})
-    trainer = Trainer("vision", model, tc, loss_fn, batch_fn, eval_fn=eval_fn,
-                      checkpoint_dir=_abs(pc.checkpoint_dir), phase="pretrain", fingerprint=fp)
-    result = trainer.fit()
-    if not result.ok:
-        from pipelines.models.training import NonFiniteLossError
-
-        raise NonFiniteLossError(result.message)
-    if not trainer.is_main:
+    trained = train_phases("vision", model, [Phase("pretrain", tc, batch_fn)], loss_fn,
+                           checkpoint_dir=_abs(pc.checkpoint_dir), eval_fn=eval_fn,
+                           fingerprint_base={"model": vcfg.to_dict(), "augment": max_shift, "bg": bg_weight,
+                                             "scenes": store.meta.get("config")})
+    if not trained.is_main:
         return {}
-    model = trainer.unwrapped
+    model = trained.model
     metrics: dict[str, Any] = {
         "profile": cfg.get("profile", "default"),
-        "train": {**result.summary(tc, trainer.world), "scenes": len(train), **trainable_summary(model)},
+        "train": {**trained.phases["pretrain"], "scenes": len(train)},
         "grid": list(vcfg.grid), "classes": {h: len(v) - 1 for h, v in classes.items()},
     }
     if val is not None:
@@ -242,11 +237,12 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     with staged_output(_abs(pc.out_dir)) as tmp:
         model.save_pretrained(tmp)
         write_json(tmp / "metrics.json", metrics)
-    curve = result.curve
+    curve = trained.curve
     curve.save(_abs(str(pc.curve) + ".csv"), _abs(str(pc.curve) + ".json"))
     curve.save_split(_abs(str(pc.curve)))
     curve.plot(_abs(pc.figure), "vision tower pretraining (dense per-cell targets): loss and val per-cell accuracy")
-    log.info("pretrain_vision: %s; val object-cell accuracy %s", result.message, metrics.get("val"))
+    log.info("pretrain_vision: %s; val object-cell accuracy %s", trained.phases["pretrain"]["stopped_by"],
+             metrics.get("val"))
     return metrics
 
 

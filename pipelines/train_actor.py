@@ -260,16 +260,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     from pipelines.datasets.actor_steps import load_steps, split_episodes
     from pipelines.datasets.scenes import staged_output, write_json
     from pipelines.models.actor import ActorNet, ILActor
-    from pipelines.models.demo_clips import code_hash, schedule_fields, sidecar_hash
-    from pipelines.models.training import (
-        EpochSampler,
-        LearningCurve,
-        NonFiniteLossError,
-        TrainConfig,
-        Trainer,
-        fingerprint,
-        trainable_summary,
-    )
+    from pipelines.models.demo_clips import code_hash, sidecar_hash
+    from pipelines.models.training import EpochSampler, LearningCurve, Phase, TrainConfig, train_phases
     from pipelines.planning.retrieval import embed, load_sentence_model
     from pipelines.sim.world import World
     from pipelines.tasks.suite import load_suite
@@ -326,17 +318,15 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         return {"test_pick_acc": res["pick_acc"], "test_place_acc": res["place_acc"],
                 "test_rotation_acc": res["rotation_acc"] or 0.0, "test_step_acc": res["step_acc"]}
 
-    fp = fingerprint({"model": mcfg.to_dict(), "seed": int(cfg.seed), "data": sidecar_hash(demos),
-                      "frames": ac.frames, "shift": shift, "test_per_task": int(ac.test_per_task),
-                      "code": code_hash(*code_modules()), "train": schedule_fields(tc)})
-    trainer = Trainer("actor", net, tc, lambda m, b: m.loss(b), batch_fn, eval_fn=eval_fn,
-                      checkpoint_dir=_abs(ac.checkpoint_dir), phase="train", fingerprint=fp)
-    res = trainer.fit()
-    if not res.ok:
-        raise NonFiniteLossError(res.message)
-    if not trainer.is_main:
+    trained = train_phases("actor", net, [Phase("train", tc, batch_fn)], lambda m, b: m.loss(b),
+                           checkpoint_dir=_abs(ac.checkpoint_dir), eval_fn=eval_fn,
+                           fingerprint_base={"model": mcfg.to_dict(), "seed": int(cfg.seed),
+                                             "data": sidecar_hash(demos), "frames": ac.frames, "shift": shift,
+                                             "test_per_task": int(ac.test_per_task),
+                                             "code": code_hash(*code_modules())})
+    if not trained.is_main:
         return {}
-    net = trainer.unwrapped.eval()
+    net = trained.model.eval()
 
     # -- evaluation
     t1 = time.perf_counter()
@@ -345,7 +335,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         "data": {"source": ac.frames, "seconds": round(data_s, 1), "episodes": len({s.episode for s in steps}),
                  "steps": len(steps), "train_steps": len(train_idx), "test_steps": len(test_idx),
                  "sub_instructions": len(uniq), "per_task_steps": dict(Counter(s.task for s in steps))},
-        "train": {**res.summary(tc, trainer.world), **trainable_summary(net)},
+        "train": trained.phases["train"],
         "tolerance_m": tol, "rotation_tolerance_deg": rtol,
         "train_fit": {k: v for k, v in accuracy(net, data, train_idx, camera, tol, rtol, bs).items()
                       if k != "per_task"},
@@ -367,7 +357,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                                         "trained_on": str(ac.demos_dir), "frames": ac.frames})
         write_json(tmp / "metrics.json", metrics)
         (tmp / "README.md").write_text(readme(ac, metrics))
-    curve = LearningCurve(list(res.curve.rows))
+    curve = LearningCurve(list(trained.curve.rows))
     curve.save(_abs(str(ac.curve) + ".csv"), _abs(str(ac.curve) + ".json"))
     curve.save_split(_abs(str(ac.curve)))
     curve.plot(_abs(ac.figure), "actor (CLIPort-style pick / place): loss and held-out accuracy",
