@@ -114,8 +114,11 @@ def test_headline_metrics_are_the_declared_few(repo):
     assert all(p.startswith("reports/metrics/") for p in files)
     written = {k: v for p in files for k, v in flatten(json.loads((repo / p).read_text())).items()}
     assert 2 * len(files) <= len(written) <= DAG_BUDGET
-    numbers = {k: v for d in files.values() for k, v in flatten(d["data"]).items()}  # DVC leaves out nulls
-    assert set(numbers) <= set(written) and len(numbers) >= len(written) - 4  # a level a run did not cover
+    # DVC shows every number and leaves out exactly the nulls: a figure a stage could not measure at this size
+    # (the smoke experiment has no held-out ravens demos, no held-out actor steps, no L4 for the enriched set)
+    numbers = {k: v for d in files.values() for k, v in flatten(d["data"]).items()}
+    assert set(numbers) == {k for k, v in written.items() if v is not None}
+    assert len(numbers) >= len(written) - 8, sorted(set(written) - set(numbers))
     assert all(isinstance(v, int | float) for v in numbers.values())
 
 
