@@ -183,7 +183,8 @@ def test_plots_show_renders_offline_in_headless_chromium(repo):
     page = out / "index.html"
     html = page.read_text()
     assert "cdn.jsdelivr" not in html and "<script src=" not in html
-    images = re.findall(r'<img src="([^"]+)"', html)
+    # the page's own <img> tags (the inlined Vega library holds '<img src="${...}"' templates of its own)
+    images = re.findall(r'<img src="([^"]+)"', re.sub(r"<script\b.*?</script>", "", html, flags=re.S))
     assert len(images) >= 4 + 1  # four learning-curve PNGs + the heat maps
     for src in images:
         assert (out / src).is_file() or src.startswith("data:"), src
@@ -204,7 +205,11 @@ def _rendered_dom(page: Path) -> str:
 
 def test_a_sweep_runs_on_dvcs_queue_and_reads_back_with_exp_show(repo):
     """Two queued experiments (RAMP's lambda) run by DVC's own queue, two workers; only the ramp
-    evaluation is the target, so each costs seconds at smoke size."""
+    evaluation is the target, so each costs seconds at smoke size. Queued from a clean workspace (the
+    baseline's params, lock and outputs), as README says: a queued run starts from the workspace."""
+    sh(repo, "git", "checkout", "--", ".")  # an earlier test left reward20's results in the workspace
+    sh(repo, DVC, "checkout", "--force")
+    assert status(repo) == {}
     for lam in ("0.5", "1"):
         sh(repo, DVC, "exp", "run", "--queue", *SMOKE, "-S", f"retrieval.lam={lam}", "--name", f"lam{lam}",
            "evaluate@vima-ramp")
@@ -220,11 +225,17 @@ def test_a_sweep_runs_on_dvcs_queue_and_reads_back_with_exp_show(repo):
     found = {}
     for commit in rows:
         for exp in commit.get("experiments") or []:
-            for rev in exp.get("revs", []):
+            for rev in exp.get("revs", []):  # DVC 3: the name is on the experiment and its revision
+                name = rev.get("name") or exp.get("name")
                 data = rev.get("data") or {}
-                if data.get("name") in ("lam0.5", "lam1"):
+                if name in ("lam0.5", "lam1"):
                     m = data["metrics"]["reports/metrics/eval/vima-ramp.json"]["data"]["vima"]["ramp"]
-                    found[data["name"]] = (data["params"]["params.yaml"]["data"]["retrieval"]["lam"], m)
+                    found[name] = (data["params"]["params.yaml"]["data"]["retrieval"]["lam"], m)
     assert set(found) == {"lam0.5", "lam1"}, rows
+    base = next(c for c in rows if c.get("rev") not in (None, "workspace"))["data"]["metrics"]
+    for name in found:  # each started from the baseline: the reward model (not retrained) is the baseline's
+        rev = next(r for c in rows for e in c.get("experiments") or [] for r in e["revs"]
+                   if (r.get("name") or e.get("name")) == name)
+        assert rev["data"]["metrics"]["reports/metrics/reward.json"] == base["reports/metrics/reward.json"], name
     assert found["lam0.5"][0] == 0.5 and found["lam1"][0] == 1
     assert set(found["lam1"][1]) == {"avg", "L4"}
