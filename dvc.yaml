@@ -274,15 +274,13 @@ stages:
       - profile
     outs:
       - models/actor
-      - reports/figures/actor_learning_curve.png
       - reports/curves/actor_learning_curve.json
       - reports/curves/actor_learning_curve.csv
-    plots:
+    plots:  # cached, so `dvc plots diff` finds them at any experiment (its loss is on another scale: drawn apart)
+      - reports/figures/actor_learning_curve.png
       - reports/curves/actor_learning_curve_train.csv:
-          cache: false
           x: step
       - reports/curves/actor_learning_curve_eval.csv:
-          cache: false
           x: step
     metrics:
       - reports/metrics/actor.json:

@@ -193,6 +193,11 @@ def test_plots_show_renders_offline_in_headless_chromium(repo):
     dom = _rendered_dom(page)
     # vega-embed draws each spec into a canvas (or svg); with the CDN page nothing would be drawn offline
     assert dom.count('class="marks"') >= n_vega, dom[:2000]
+    # every plot is found at both revisions of a comparison (the one-key experiment above made reward20)
+    diff = json.loads(sh(repo, DVC, "plots", "diff", "HEAD", "reward20", "--json").stdout)
+    assert not diff.get("errors"), diff.get("errors")
+    both = {rev for name, entries in diff["data"].items() for e in entries for rev in e.get("revisions", [])}
+    assert {"HEAD", "reward20"} <= both, both
 
 
 def _rendered_dom(page: Path) -> str:
