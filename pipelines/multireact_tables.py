@@ -12,11 +12,15 @@ and the number of episodes (both splits pooled); an agent with no rows is "not r
   reward" difference;
 - the published figures (``pipelines/published/multireact.yaml``) in columns labelled "paper ...".
 
-Every agent's planner backend is named under the table.
+Every agent's planner backend is named under the table. Beside it, ``multireact_compute.md``: per
+agent with traces, the compute of an episode outside the simulator (the sum of its trace steps'
+``compute_s``: planner, captioner, reward, actor; one process, one core) against the issue's 2 s.
 
 Example:
     >>> mean_cell([1.0, 0.5, 0.75, 1.0]).text()
     '81.2 [30.1, 100.0] n=4'
+    >>> compute_row("a", [0.5, 1.0, 3.0], budget_s=2.0)
+    ['a', '3', '1.50', '2.80', '3.00', '66.7%']
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ import yaml
 
 from pipelines.paper_tables import NOT_RUN, Cell, Run, Table, load_runs
 
+COMPUTE_BUDGET_S = 2.0  # the issue's bound on one MultiReAct episode's compute outside the simulator
 AGENTS = ("cliport_gt", "multireact_il", "cap", "react_cap", "multireact_cap", "multireact_cap_no_reward",
           "multireact_cap_gt")
 PUBLISHED = Path(__file__).with_name("published") / "multireact.yaml"
@@ -89,12 +94,50 @@ def table1(runs: dict[str, Run], tasks: Sequence[str], pub: dict, profile: str, 
         t.notes.append(f"`{a}`: {what or d.get('backend', 'scripted oracle')}.")
     missing = [a for a in AGENTS if a not in runs]
     if missing:
-        t.notes.append(f"Not run here: {', '.join(f'`{a}`' for a in missing)} (the learned captioner and reward are "
-                       "not trained on ravens yet; see issue 11).")
+        t.notes.append(f"Not run here: {', '.join(f'`{a}`' for a in missing)} (no rows under reports/eval/ravens).")
     t.notes.append("Avg = mean of the task means; its interval = the mean of the tasks' intervals.")
     if pub_cols:
         t.notes.append(f"Columns 'paper ...': {(pub.get('table1') or {}).get('source')}; {pub.get('setting')}: another "
                        "simulator and other models, a reference point, not a result of ours; '-' = not transcribed.")
+    return t
+
+
+def compute_row(agent: str, seconds: Sequence[float], budget_s: float = COMPUTE_BUDGET_S) -> list[str]:
+    """[agent, episodes, mean, 95th percentile, max (s), share within ``budget_s``] of per-episode compute."""
+    import numpy as np
+
+    x = np.asarray(seconds, float)
+    return [agent, str(len(x)), f"{x.mean():.2f}", f"{np.percentile(x, 95):.2f}", f"{x.max():.2f}",
+            f"{100 * float((x <= budget_s).mean()):.1f}%"]
+
+
+def episode_compute(run_dir: Path, trace: str) -> float | None:
+    """An episode's compute outside the simulator: the sum of its trace steps' ``compute_s`` (None when
+    the run has no trace for it)."""
+    import json
+
+    if not trace or not (run_dir / trace).is_file():
+        return None
+    return sum(float(json.loads(line).get("compute_s") or 0.0)
+               for line in (run_dir / trace).read_text().splitlines() if line.strip())
+
+
+def compute_table(suite_root: Path, runs: dict[str, Run], budget_s: float = COMPUTE_BUDGET_S) -> Table | None:
+    """Per agent with traces: episodes, mean / 95th percentile / max seconds of compute per episode, the
+    share within the budget (None when no run has traces)."""
+    t = Table("1b (MultiReAct compute)", f"Compute per episode outside the simulator, seconds (the sum of the "
+              f"trace steps' compute_s: planner, captioner, reward, actor, on one core); target <= {budget_s:g} s.",
+              ["agent", "episodes", "mean", "p95", "max", f"<= {budget_s:g} s"])
+    for a in AGENTS:
+        run = runs.get(a)
+        if run is None or "trace" not in run.df:
+            continue
+        got = [c for c in (episode_compute(suite_root / a, tr) for tr in run.df["trace"].fillna("")) if c is not None]
+        if got:
+            t.rows.append(compute_row(a, got, budget_s))
+    if not t.rows:
+        return None
+    t.notes.append("The simulator's own time (sim_s in the traces) is left out, as in the issue's target.")
     return t
 
 
@@ -111,6 +154,11 @@ def render(eval_root: Path, tables_dir: Path, profile: str, ci: float = 0.95,
         return None
     pub = yaml.safe_load(pub_path.read_text()) if pub_path.exists() else {}
     t = table1(runs, load_suite("ravens").task_order, pub, profile, ci)
+    ct = compute_table(eval_root / "ravens", runs)
+    if ct is not None:
+        _write(tables_dir / "multireact_compute.md", ct.markdown())
+        t.notes.append("Compute per episode outside the simulator: multireact_compute.md ("
+                       + "; ".join(f"`{r[0]}` mean {r[2]} s, max {r[4]} s" for r in ct.rows) + ").")
     _write(tables_dir / "multireact.md", t.markdown())
     _write(tables_dir / "multireact.tex", t.latex())
     return t

@@ -112,3 +112,28 @@ def test_multireact_table_tasks_by_agents_with_reward_effect_and_published_colum
     assert rows["stack_block_pyramid"]["paper MultiReAct (CaP)"] == "-"  # not transcribed
     assert rows["Avg"]["multireact_cap_gt"].startswith("75.0 [")
     assert any("offline (test)" in n for n in t.notes) and any("Not run here" in n for n in t.notes)
+
+
+def test_multireact_compute_table_sums_each_episodes_trace_steps(tmp_path):
+    from pipelines import multireact_tables as mt
+
+    root = tmp_path / "eval" / "ravens"
+    (root / "multireact_cap" / "traces").mkdir(parents=True)
+    rows = []
+    for seed, steps in ((0, [0.25, 0.5]), (1, [1.0, 1.5, 0.25]), (2, None)):  # seed 2 left no trace
+        trace = ""
+        if steps is not None:
+            trace = f"traces/pyramid_seen_{seed}.jsonl"
+            (root / "multireact_cap" / trace).write_text(
+                "".join(json.dumps({"step": k, "compute_s": c, "sim_s": 9.0}) + "\n" for k, c in enumerate(steps)))
+        rows.append({"suite": "ravens", "task": "pyramid", "level": "seen", "seed": seed, "agent": "multireact_cap",
+                     "success": True, "score": 1.0, "steps": 1, "outcome": "success", "wall_time_s": 0.1,
+                     "program_hash": "", "reason": "", "horizon": 3, "prompt": "", "trace": trace})
+    pd.DataFrame(rows).to_parquet(root / "multireact_cap" / "episodes.parquet")
+    (root / "multireact_cap" / "metrics.json").write_text(json.dumps({"agent_description": {"planner": "offline"}}))
+    t = mt.compute_table(root, mt.load_runs(root))
+    assert t is not None and len(t.rows) == 1
+    agent, n, mean, p95, mx, within = t.rows[0]
+    # episodes 0.75 s and 2.75 s (the simulator's sim_s is not compute); the traceless episode is not counted
+    assert (agent, n, mean, mx, within) == ("multireact_cap", "2", "1.75", "2.75", "50.0%")
+    assert mt.compute_table(root, {}) is None
