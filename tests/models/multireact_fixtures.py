@@ -15,6 +15,11 @@ IMAGE = (64, 128)
 #: (task, level, seed): one-step, one-step and two-step episodes
 EPISODES = [("visual_manipulation", "L1", 0), ("rotate", "L1", 1), ("same_shape", "L1", 2)]
 TINY_VISION = {"stem_channels": [4, 8], "dim": 16, "layers": 1, "heads": 2}
+#: a one-layer GIT text decoder for the captioner tests
+TINY_GIT = {"hidden_size": 32, "num_hidden_layers": 1, "num_attention_heads": 2, "intermediate_size": 64,
+            "hidden_dropout_prob": 0.0, "attention_probs_dropout_prob": 0.0, "max_position_embeddings": 64}
+#: word forms of the tiny tag classes (texture / shape class index -> words)
+TAGS = {"texture": ["", "red", "blue swirl"], "shape": ["", "block", "bowl"]}
 
 
 def record_tiny_demos(root: Path) -> Path:

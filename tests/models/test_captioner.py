@@ -25,10 +25,15 @@ from pipelines.models.captioner import (
     trainable_names,
     video_captioning,
 )
-from tests.models.multireact_fixtures import IMAGE, TINY_VISION, tiny_demos, tiny_stage_cfg  # noqa: F401
+from tests.models.multireact_fixtures import (  # noqa: F401
+    IMAGE,
+    TAGS,
+    TINY_GIT,
+    TINY_VISION,
+    tiny_demos,
+    tiny_stage_cfg,
+)
 
-TINY_GIT = {"hidden_size": 32, "num_hidden_layers": 1, "num_attention_heads": 2, "intermediate_size": 64,
-            "hidden_dropout_prob": 0.0, "attention_probs_dropout_prob": 0.0, "max_position_embeddings": 64}
 CAPTIONS = [["put the red block into the blue bowl"],
             ["rotate the green letter A 90 degrees", "put the red block into the blue bowl"]]
 
@@ -210,7 +215,6 @@ def test_train_captioner_stage_few_steps_and_resume(tiny_demos, tmp_path):  # no
 
 
 TAG_CLASSES = {"texture": ["background", "red", "blue_swirl"], "shape": ["background", "block", "bowl"]}
-TAGS = {"texture": ["", "red", "blue swirl"], "shape": ["", "block", "bowl"]}
 
 
 def test_object_tags_are_word_embeddings_of_class_names_and_reload(tmp_path):

@@ -30,13 +30,17 @@ from pipelines.models.demo_clips import (
     slot_caption_targets,
     subgoal_transitions,
 )
-from tests.models.multireact_fixtures import IMAGE, TINY_VISION, tiny_demos, tiny_stage_cfg  # noqa: F401
+from tests.models.multireact_fixtures import (  # noqa: F401
+    IMAGE,
+    TAGS,
+    TINY_GIT,
+    TINY_VISION,
+    tiny_demos,
+    tiny_stage_cfg,
+)
 
-TINY_GIT = {"hidden_size": 32, "num_hidden_layers": 1, "num_attention_heads": 2, "intermediate_size": 64,
-            "hidden_dropout_prob": 0.0, "attention_probs_dropout_prob": 0.0, "max_position_embeddings": 64}
 CLASSES = {"kind": ["background", "base", "dragged"], "texture": ["background", "red", "blue_swirl"],
            "shape": ["background", "block", "bowl"]}
-TAGS = {"texture": ["", "red", "blue swirl"], "shape": ["", "block", "bowl"]}
 
 
 class OneHotTower(nn.Module):
