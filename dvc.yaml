@@ -351,7 +351,6 @@ stages:
       ravens-cap: {suite: ravens, agent: cap}
       ravens-react_cap: {suite: ravens, agent: react_cap}
       ravens-multireact_cap_gt: {suite: ravens, agent: multireact_cap_gt}
-      ravens-multireact_cap_no_reward: {suite: ravens, agent: multireact_cap_no_reward}
     do:
       cmd: python -m pipelines.evaluate --params params.yaml suite=${item.suite} agent=${item.agent}
       deps:
@@ -422,11 +421,14 @@ stages:
             cache: false
 
   evaluate_multireact:
-    # MultiReAct with its learned captioner and reward (issue 11: Table 1's MultiReAct columns); both runs
-    # depend on the three MultiReAct models (multireact_cap does not use the actor: an actor change reruns
-    # it for nothing, the price of one foreach; DVC cannot interpolate a per-item list of deps)
+    # MultiReAct with its learned captioner and / or reward (issue 11: Table 1's MultiReAct columns, the
+    # reward ablation and the perfect-captioner row); every run depends on the three MultiReAct models (the
+    # CaP runs do not use the actor: an actor change reruns them for nothing, the price of one foreach; DVC
+    # cannot interpolate a per-item list of deps)
     foreach:
       ravens-multireact_cap: {suite: ravens, agent: multireact_cap}
+      ravens-multireact_cap_no_reward: {suite: ravens, agent: multireact_cap_no_reward}
+      ravens-multireact_cap_demo_gt: {suite: ravens, agent: multireact_cap_demo_gt}
       ravens-multireact_il: {suite: ravens, agent: multireact_il}
     do:
       cmd: python -m pipelines.evaluate --params params.yaml suite=${item.suite} agent=${item.agent}

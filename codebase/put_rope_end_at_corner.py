@@ -22,7 +22,8 @@ def main():
     head, sep, tail = text.partition(" rope")
     colour = head.split(" ")[-1]
     words = tail.partition(" corner")[0].split(" ")
-    beads = [b for b in select(texture=colour) if b.shape == "bead"]
+    # "the rope" names no colour: then any rope (a scene has one); a named colour must match
+    beads = [b for b in select(texture=None if colour in ("the", "a") else colour) if b.shape == "bead"]
     squares = locate("three-sided square")
     if not beads or not squares or not any(w in AXES for w in words):
         return "no " + colour + " rope, square or corner to go by"

@@ -19,7 +19,8 @@ def main():
     text = get_prompt().lower().rstrip(".")
     colour = text.partition(" rope")[0].split(" ")[-1]
     side = [w for w in text.partition(" side")[0].split(" ") if w in AXES]
-    beads = [b for b in select(texture=colour) if b.shape == "bead"]
+    # "the rope" names no colour: then any rope (a scene has one); a named colour must match
+    beads = [b for b in select(texture=None if colour in ("the", "a") else colour) if b.shape == "bead"]
     squares = locate("three-sided square")
     if not beads or not squares or not side:
         return "no " + colour + " rope, square or side to go by"

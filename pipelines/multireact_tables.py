@@ -3,13 +3,14 @@
 Rendered by the report stage to ``reports/tables/multireact.md`` and ``.tex``. Rows are the
 ravens tasks (in the suite's order) and Avg; columns are the agents of the paper's Table 1 and
 its section 3.3 (``cliport_gt``, ``multireact_il``, ``cap``, ``react_cap``, ``multireact_cap``,
-``multireact_cap_no_reward``, ``multireact_cap_gt``). Each of our cells is the mean score x 100
+``multireact_cap_no_reward``, ``multireact_cap_demo_gt`` (a perfect captioner: the demonstration's
+expert sub-instructions), ``multireact_cap_gt``). Each of our cells is the mean score x 100
 (the suite's partial credit) with its 95% interval (the wider of Student-t and Wilson at the mean)
 and the number of episodes (both splits pooled); an agent with no rows is "not run". Beside them:
 
-- "reward effect": ``multireact_cap_gt`` minus ``multireact_cap_no_reward`` per task (the same
-  captions and actor, with and without the reward's retries), the issue's "with vs without the
-  reward" difference;
+- "reward effect": ``multireact_cap`` minus ``multireact_cap_no_reward`` per task (the same learned
+  captions and actor, with and without the learned reward's retries), the issue's "with vs without
+  the reward" difference;
 - the published figures (``pipelines/published/multireact.yaml``) in columns labelled "paper ...".
 
 Every agent's planner backend is named under the table. Beside it, ``multireact_compute.md``: per
@@ -34,7 +35,9 @@ from pipelines.paper_tables import NOT_RUN, Cell, Run, Table, load_runs
 
 COMPUTE_BUDGET_S = 2.0  # the issue's bound on one MultiReAct episode's compute outside the simulator
 AGENTS = ("cliport_gt", "multireact_il", "cap", "react_cap", "multireact_cap", "multireact_cap_no_reward",
-          "multireact_cap_gt")
+          "multireact_cap_demo_gt", "multireact_cap_gt")
+#: the "reward effect" column: (with the reward, without it)
+REWARD_PAIR = ("multireact_cap", "multireact_cap_no_reward")
 PUBLISHED = Path(__file__).with_name("published") / "multireact.yaml"
 
 
@@ -64,7 +67,8 @@ def table1(runs: dict[str, Run], tasks: Sequence[str], pub: dict, profile: str, 
     prows = ((pub.get("table1") or {}).get("rows") or {})
     present = [a for a in AGENTS if a in runs]
     pub_cols = [a for a in AGENTS if a in prows]
-    head = ["task", *AGENTS, "reward effect (gt - no reward)", *[f"paper {prows[a].get('label', a)}" for a in pub_cols]]
+    head = ["task", *AGENTS, f"reward effect ({REWARD_PAIR[0]} - {REWARD_PAIR[1]})",
+            *[f"paper {prows[a].get('label', a)}" for a in pub_cols]]
     t = Table("1 (MultiReAct)", f"Mean score x100 on suite ravens per task (profile {profile}); each cell: mean "
               f"[{100 * ci:.0f}% interval: the wider of Student-t and Wilson] n=episodes, both splits pooled.", head)
     cells: dict[str, list[Cell]] = {a: [] for a in AGENTS}
@@ -74,8 +78,8 @@ def table1(runs: dict[str, Run], tasks: Sequence[str], pub: dict, profile: str, 
             c = _task_cell(runs.get(a), task, ci)
             cells[a].append(c)
             row.append(c.text())
-        gt, nr = cells["multireact_cap_gt"][-1], cells["multireact_cap_no_reward"][-1]
-        row.append("-" if None in (gt.value, nr.value) else f"{100 * (gt.value - nr.value):+.1f}")
+        w, nr = cells[REWARD_PAIR[0]][-1], cells[REWARD_PAIR[1]][-1]
+        row.append("-" if None in (w.value, nr.value) else f"{100 * (w.value - nr.value):+.1f}")
         row += ["-" if prows[a].get(task) is None else f"{float(prows[a][task]):.1f}" for a in pub_cols]
         t.rows.append(row)
     avg = ["Avg"]
@@ -90,7 +94,7 @@ def table1(runs: dict[str, Run], tasks: Sequence[str], pub: dict, profile: str, 
     t.rows.append(avg + ["-"] + ["-"] * len(pub_cols))
     for a in present:
         d = runs[a].description
-        what = ", ".join(f"{k} {d[k]}" for k in ("planner", "captioner", "reward", "actor") if k in d)
+        what = ", ".join(f"{k} {d[k]}" for k in ("planner", "captioner", "grounding", "reward", "actor") if k in d)
         t.notes.append(f"`{a}`: {what or d.get('backend', 'scripted oracle')}.")
     missing = [a for a in AGENTS if a not in runs]
     if missing:

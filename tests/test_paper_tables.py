@@ -99,14 +99,17 @@ def test_multireact_table_tasks_by_agents_with_reward_effect_and_published_colum
         (root / name / "metrics.json").write_text(json.dumps({"agent_description": {"planner": "offline (test)"}}))
 
     run("multireact_cap_gt", {"towers_of_hanoi": 1.0, "stack_block_pyramid": 0.5})
+    run("multireact_cap", {"towers_of_hanoi": 1.0, "stack_block_pyramid": 0.25})
     run("multireact_cap_no_reward", {"towers_of_hanoi": 0.75, "stack_block_pyramid": 0.5})
     pub = {"setting": "elsewhere", "table1": {"source": "a paper", "rows": {
         "multireact_cap": {"label": "MultiReAct (CaP)", "towers_of_hanoi": 90}}}}
     t = mt.table1(mt.load_runs(root), ["towers_of_hanoi", "stack_block_pyramid"], pub, "default")
     rows = {r[0]: dict(zip(t.header, r, strict=True)) for r in t.rows}
     assert rows["towers_of_hanoi"]["multireact_cap_gt"] == pt.level_cell(6, 6).text()  # constant: Wilson width
-    assert rows["towers_of_hanoi"]["reward effect (gt - no reward)"] == "+25.0"
-    assert rows["stack_block_pyramid"]["reward effect (gt - no reward)"] == "+0.0"
+    effect = "reward effect (multireact_cap - multireact_cap_no_reward)"
+    assert rows["towers_of_hanoi"][effect] == "+25.0"  # the learned captions with and without the reward
+    assert rows["stack_block_pyramid"][effect] == "-25.0"
+    assert rows["towers_of_hanoi"]["multireact_cap_demo_gt"] == pt.NOT_RUN
     assert rows["towers_of_hanoi"]["cliport_gt"] == pt.NOT_RUN and rows["Avg"]["cliport_gt"] == pt.NOT_RUN
     assert rows["towers_of_hanoi"]["paper MultiReAct (CaP)"] == "90.0"
     assert rows["stack_block_pyramid"]["paper MultiReAct (CaP)"] == "-"  # not transcribed

@@ -19,5 +19,6 @@ demo:
   seed_offset: 60000              # the demonstration is seed - 60000 (below the test range) ...
   test_seed_start: ${eval.seed_start}   # ... checked against it
 llm: ${llm}
+ground: true                      # rewrite the captions for this episode through the two instructions (grounding.py)
 retries: 2                        # offline planner: attempts per sub-goal = 1 + retries
 max_steps: 40                     # the planner's step budget per episode

@@ -1,7 +1,6 @@
-# MultiReAct's reward ablation (paper section 3.3): the loop of multireact_cap_gt without the reward, so
-# the planner never retries a sub-goal (it follows the captions once, in order). The captions are still
-# the ground-truth ones until the learned captioner runs on ravens (multireact_cap, issue 11), so against
-# multireact_cap_gt this row measures what the retries buy.
+# MultiReAct's reward ablation (paper section 3.3): multireact_cap without the reward, so the planner never
+# retries a sub-goal (it follows the grounded captions of the learned captioner once, in order). Against
+# multireact_cap this row measures what the learned reward's retries buy.
 name: multireact_cap_no_reward
 _target_: pipelines.agents.multireact.MultiReActAgent
 actor:
@@ -11,11 +10,12 @@ actor:
   retrieval: ${retrieval}
   max_actions: 20
   timeout_s: 20.0
-captioner: {kind: ground_truth}
+captioner: {kind: learned, model: models/captioner}
 reward: {kind: none}                # no get_reward tool: the planner never retries
 demo:
   seed_offset: 60000              # the demonstration is seed - 60000 (below the test range) ...
   test_seed_start: ${eval.seed_start}   # ... checked against it
 llm: ${llm}
+ground: true                      # rewrite the captions for this episode through the two instructions (grounding.py)
 retries: 0                        # never used: without a reward the planner cannot see a failure
 max_steps: 40                     # the planner's step budget per episode

@@ -13,5 +13,6 @@ demo:
   seed_offset: 60000
   test_seed_start: ${eval.seed_start}
 llm: ${llm}
+ground: true                      # rewrite the captions for this episode through the two instructions (grounding.py)
 retries: 4                        # attempts per sub-goal = 1 + retries
 max_steps: 60                     # the planner's step budget per episode (the task horizon also ends it)

@@ -8,6 +8,11 @@ i_t, o_t}, thinks, and calls a tool: ``act(sub_instruction)`` (the actor, a_t = 
 stops. The loop ends on ``finish``, when the episode ends (success or the horizon) or after
 ``max_steps`` planner steps (the budget: outcome ``timeout``). Score: the suite's partial credit.
 
+The demonstration shows another seed: other colours, pegs and shapes. With ``ground`` (default)
+the captions are rewritten for this episode by mapping the demonstration's instruction onto the
+episode's (:mod:`pipelines.planning.grounding`; the observation shows both lists), the step the
+paper's LLM planner does in its head; ``ground: false`` follows them as written.
+
 Tools are optional by config: without a captioner there is no video and no captions (the
 planner writes its own sub-instructions: ``react_cap``); without a reward there is no
 ``get_reward`` and the offline planner never retries (``multireact_cap_no_reward``).
@@ -41,7 +46,11 @@ from typing import Any
 from pipelines.agents.base import EpisodeResult, finish
 from pipelines.config import ROOT
 
-__all__ = ["MultiReActAgent"]
+__all__ = ["GROUNDING", "MultiReActAgent"]
+
+#: how the loop grounds a demonstration's captions in the episode (tables print it)
+GROUNDING = ("the demonstration's instruction mapped onto the episode's (colours, shapes, places); "
+             "colours it cannot map are dropped")
 
 
 class _SimClock:
@@ -75,7 +84,7 @@ class MultiReActAgent:
 
     def __init__(self, name: str = "multireact", actor: dict | None = None, captioner: dict | None = None,
                  reward: dict | None = None, demo: dict | None = None, llm: dict | None = None,
-                 retries: int = 2, max_steps: int = 40):
+                 retries: int = 2, max_steps: int = 40, ground: bool = True):
         from pipelines.agents.actors import make_actor
         from pipelines.agents.multireact_tools import OracleDemonstration, make_captioner, make_reward
         from pipelines.planning.llm import CachedBackend, OfflineBackend, make_backend
@@ -84,7 +93,9 @@ class MultiReActAgent:
         if not isinstance(max_steps, int) or max_steps < 1:
             raise ValueError(f"agent {name!r}: max_steps (the planner's step budget) must be an integer >= 1, "
                              f"got {max_steps!r}")
-        self.name, self.max_steps = name, max_steps
+        if not isinstance(ground, bool):
+            raise ValueError(f"agent {name!r}: ground must be true or false, got {ground!r}")
+        self.name, self.max_steps, self.ground = name, max_steps, ground
         llm_cfg = dict(llm or {"kind": "offline"})
         if llm_cfg.get("cache_dir") and not str(llm_cfg["cache_dir"]).startswith("/"):
             llm_cfg["cache_dir"] = str(ROOT / llm_cfg["cache_dir"])
@@ -105,6 +116,8 @@ class MultiReActAgent:
                 "captioner": self.captioner.describe() if self.captioner else "none (no video)",
                 "reward": self.reward.describe() if self.reward else "none (never retries)",
                 "demonstration": self.demo.describe() if self.demo else "none",
+                "grounding": (GROUNDING if self.ground else "none (the captions are followed as written)")
+                if self.demo and getattr(self.captioner, "reads_video", True) else "none (no demonstration)",
                 "max_steps": self.max_steps, "tools": list(self.tools)}
 
     # ------------------------------------------------------------------ the loop
@@ -157,12 +170,31 @@ class MultiReActAgent:
         return res
 
     def _caption(self, env: Any, ctx) -> tuple[str, float]:
-        """Caption the demonstration: (observation, seconds spent recording it in the simulator)."""
+        """Caption the demonstration and (``ground``) ground the captions in this episode through the two
+        instructions (:func:`pipelines.planning.grounding.ground`): (observation, seconds spent recording
+        the demonstration in the simulator)."""
+        from pipelines.planning.grounding import ground
+
+        if not getattr(self.captioner, "reads_video", True):
+            ctx.captions = self.captioner(None, env)
+            return " ".join(f"{k + 1}. {c}." for k, c in enumerate(ctx.captions)) or "no sub-instructions", 0.0
         t = time.perf_counter()
-        video = self.demo.record(env) if getattr(self.captioner, "reads_video", True) else None
-        sim = time.perf_counter() - t if video is not None else 0.0
-        ctx.captions = self.captioner(video, env)
-        return " ".join(f"{k + 1}. {c}." for k, c in enumerate(ctx.captions)) or "no sub-instructions", sim
+        demo = self.demo.demonstration(env)
+        sim = time.perf_counter() - t
+        if getattr(self.captioner, "reads_labels", False):
+            raw = self.captioner(demo.frames, env, demonstration=demo)
+        else:
+            raw = self.captioner(demo.frames, env)
+        shown = " ".join(f"{k + 1}. {c}." for k, c in enumerate(raw)) or "no sub-instructions"
+        if not self.ground:
+            ctx.captions = list(raw)
+            return shown, sim
+        g = ground(raw, demo.instruction, env.episode.prompt)
+        ctx.captions = g.sub_instructions
+        if not g.aligned:
+            return f'the demonstration ("{demo.instruction}") shows: {shown} Not grounded: {g.reason}.', sim
+        mine = " ".join(f"{k + 1}. {c}." for k, c in enumerate(g.sub_instructions)) or "no sub-instructions"
+        return f'the demonstration ("{demo.instruction}") shows: {shown} In this episode: {mine}', sim
 
     def _note_start(self, env: Any, ctx, sub_instruction: Any) -> None:
         """Keep the frame where a sub-goal starts: before its first act; a retry (the same sentence

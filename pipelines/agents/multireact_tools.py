@@ -7,8 +7,9 @@ Each comes in a ground-truth kind (the loop's upper bound) and a learned kind (t
   seed of the same task and split (``seed - seed_offset``, which must stay below the test range),
   as top-camera frames at ``fps`` of simulated time;
 - captioners: :class:`GroundTruthCaptioner` returns the current episode's expert sub-instructions
-  (``Episode.subgoals[i]["text"]``; it needs no video), :class:`LearnedCaptioner` runs
-  :func:`pipelines.models.captioner.video_captioning` on the video;
+  (``Episode.subgoals[i]["text"]``; it needs no video), :class:`DemonstrationCaptioner` the
+  demonstration's own (a perfect captioner of the video: they describe the other seed),
+  :class:`LearnedCaptioner` runs :func:`pipelines.models.captioner.video_captioning` on the video;
 - rewards: :class:`GroundTruthReward` is the task's own check of sub-goal k
   (:meth:`pipelines.tasks.ravens.base.RavensTask.subgoal_reached`), valid for the ground-truth
   captions (caption k is sub-goal k); :class:`LearnedReward` scores caption k itself on the top
@@ -30,6 +31,7 @@ Example:
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,13 +39,25 @@ import numpy as np
 
 from pipelines.config import ROOT
 
-__all__ = ["CAPTIONERS", "REWARDS", "GroundTruthCaptioner", "GroundTruthReward", "LearnedCaptioner",
+__all__ = ["CAPTIONERS", "REWARDS", "Demonstration", "DemonstrationCaptioner", "GroundTruthCaptioner",
+           "GroundTruthReward", "LearnedCaptioner",
            "LearnedReward", "OracleDemonstration", "make_captioner", "make_reward"]
 
 
 def _abs(p: str | Path) -> Path:
     q = Path(p)
     return q if q.is_absolute() else ROOT / q
+
+
+@dataclass(frozen=True)
+class Demonstration:
+    """One recorded demonstration: top-camera ``frames`` (T, H, W, 3), the ``instruction`` it was solving, its
+    ``seed``, and the expert's ``sub_instructions`` (only :class:`DemonstrationCaptioner` reads those)."""
+
+    frames: np.ndarray
+    instruction: str
+    seed: int
+    sub_instructions: tuple[str, ...] = ()
 
 
 class OracleDemonstration:
@@ -68,6 +82,10 @@ class OracleDemonstration:
 
     def record(self, env: Any) -> np.ndarray:
         """(T, H, W, 3) uint8 top-camera frames of the oracle solving another seed of env's task."""
+        return self.demonstration(env).frames
+
+    def demonstration(self, env: Any) -> Demonstration:
+        """The oracle solving another seed of env's task: its frames, instruction and expert sub-instructions."""
         from pipelines.tasks.env import TabletopEnv
 
         key = (env.suite.name, env.task.name, env.level.name)
@@ -78,8 +96,9 @@ class OracleDemonstration:
         frames: list[np.ndarray] = []
         demo.on_frame = lambda world, phase: frames.append(world.render("top"))
         demo.frame_fps = self.fps
+        seed = self.seed_for(env.episode.seed)
         try:
-            obs, _ = demo.reset(seed=self.seed_for(env.episode.seed))
+            obs, _ = demo.reset(seed=seed)
             frames.append(obs["rgb_top"])
             for action in demo.task.oracle(demo.state):
                 obs, _, terminated, truncated, _ = demo.step(action)
@@ -88,7 +107,8 @@ class OracleDemonstration:
                     break
         finally:
             demo.on_frame = None
-        return np.stack(frames)
+        return Demonstration(np.stack(frames), str(demo.episode.prompt), seed,
+                             tuple(str(g["text"]) for g in demo.episode.subgoals or ()))
 
     def close(self) -> None:
         for e in self._envs.values():
@@ -109,6 +129,24 @@ class GroundTruthCaptioner:
         if not env.episode.subgoals:
             raise ValueError(f"task {env.task.name} has no sub-goal plan: the ground-truth captioner needs one")
         return [str(g["text"]) for g in env.episode.subgoals]
+
+
+class DemonstrationCaptioner:
+    """The demonstration's own expert sub-instructions: a perfect captioner of the video (what the learned
+    captioner should write). Unlike :class:`GroundTruthCaptioner` they describe the demonstration's seed, so
+    the loop must still ground them in the episode."""
+
+    reads_video = True
+    reads_labels = True
+
+    def describe(self) -> str:
+        return "the demonstration's expert sub-instructions (a perfect captioner)"
+
+    def __call__(self, video: np.ndarray | None, env: Any, demonstration: Demonstration | None = None) -> list[str]:
+        if demonstration is None or not demonstration.sub_instructions:
+            raise ValueError(f"task {env.task.name}: the demonstration captioner needs a demonstration with "
+                             "expert sub-instructions")
+        return list(demonstration.sub_instructions)
 
 
 class LearnedCaptioner:
@@ -132,10 +170,11 @@ class LearnedCaptioner:
         return list(video_captioning(video, self.model))
 
 
-CAPTIONERS = {"ground_truth": GroundTruthCaptioner, "learned": LearnedCaptioner}
+CAPTIONERS = {"ground_truth": GroundTruthCaptioner, "demonstration": DemonstrationCaptioner,
+              "learned": LearnedCaptioner}
 
 
-def make_captioner(cfg: dict | None) -> GroundTruthCaptioner | LearnedCaptioner | None:
+def make_captioner(cfg: dict | None) -> GroundTruthCaptioner | DemonstrationCaptioner | LearnedCaptioner | None:
     """A captioner from ``{kind, ...}``; None (no video, no captions) for ``kind: none`` or no config."""
     return _make(cfg, CAPTIONERS, "captioner")
 

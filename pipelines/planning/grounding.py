@@ -1,0 +1,170 @@
+"""Ground a demonstration's sub-instructions in the current episode, through the two instructions.
+
+MultiReAct's demonstration shows the same task on *another seed*: other block colours, another
+source and target peg, another shape to pack. Its captions ("move the small cyan disk to the left
+peg") are the right procedure with the wrong arguments; followed word for word they score almost
+nothing even when every caption is exact (measured on ravens with the demonstration's own expert
+sub-instructions: 0-20 per task, 100 with this grounding on four of the seven tasks; see the
+closing note of the MultiReAct issue). The paper's LLM planner does this step in its head. The
+offline planner does it with :func:`ground`, deterministically:
+
+1. Both instructions are cut into *entity chunks* - colours and shapes (the suites' own names,
+   longest first: "dark purple", "letter E hole"), runs of place words ("bottom left", "middle") -
+   and plain words.
+2. When the two instructions share a template (the same chunk kinds and the same plain words, a
+   plural ``s`` aside), the k-th entity of the demonstration's instruction maps to the k-th entity
+   of this episode's ("pyramid: the blue, cyan and green blocks ..." -> "the red, cyan and green
+   blocks ..." maps blue -> red). A closed class of places (one-word places here) is completed when
+   exactly one value is left on each side (towers of hanoi names two of the three pegs).
+3. Every caption is rewritten with the mapping, all at once (a swap stays a swap). A colour the
+   mapping does not know is dropped: it names one of the demonstration's objects, which this episode
+   may not have ("move the small disk ..." is right; "the small cyan disk" may name nothing).
+   Shapes and places it does not know stay as they are.
+
+Instructions that do not share a template leave the captions unchanged (``aligned`` false).
+
+Example:
+    >>> caps = ["move the small cyan disk to the left peg", "move the medium yellow disk to the middle peg"]
+    >>> g = ground(caps, "move the tower from the right peg to the left peg",
+    ...            "move the tower from the left peg to the middle peg")
+    >>> g.sub_instructions
+    ['move the small disk to the middle peg', 'move the medium disk to the right peg']
+    >>> g.aligned, g.mapping["place: middle"]
+    (True, 'right')
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+__all__ = ["PLACE_WORDS", "Grounding", "chunks", "ground"]
+
+#: words that name a place on the table or in a structure ("bottom left corner", "the left peg")
+PLACE_WORDS = frozenset({"left", "right", "middle", "center", "centre", "top", "bottom", "upper", "lower",
+                         "front", "back"})
+_TOKEN = re.compile(r"[A-Za-z0-9][\w'-]*|[^\w\s]")
+
+
+@lru_cache(maxsize=1)
+def _names() -> tuple[tuple[tuple[str, ...], str], ...]:
+    """(words, kind) of every colour / texture and shape name the suites can say, longest first."""
+    from pipelines.planning.rewriter import suite_vocabulary
+
+    v = suite_vocabulary()
+    named = [(tuple(t.split()), "colour") for t in v.textures] + [(tuple(s.split()), "shape") for s in v.shapes
+                                                                  if s not in ("object", "objects")]
+    return tuple(sorted(named, key=lambda x: -len(x[0])))
+
+
+def chunks(text: str) -> list[tuple[str, str]]:
+    """``text`` as (kind, phrase) chunks: ``colour``, ``shape``, ``place`` (a run of place words) or ``word``.
+
+    >>> chunks("put the gray letter E in the top left corner.")
+    [('word', 'put'), ('word', 'the'), ('colour', 'gray'), ('shape', 'letter E'), ('word', 'in'), \
+('word', 'the'), ('place', 'top left'), ('word', 'corner'), ('word', '.')]
+    """
+    words = _TOKEN.findall(str(text))
+    out: list[tuple[str, str]] = []
+    i = 0
+    while i < len(words):
+        for name, kind in _names():
+            got = tuple(words[i:i + len(name)])
+            if got == name or (kind == "shape" and got[:-1] == name[:-1] and got[-1:] == (name[-1] + "s",)):
+                out.append((kind, " ".join(got)))  # a shape may be plural ("blocks")
+                i += len(name)
+                break
+        else:
+            if words[i].lower() in PLACE_WORDS:
+                j = i
+                while j < len(words) and words[j].lower() in PLACE_WORDS:
+                    j += 1
+                out.append(("place", " ".join(words[i:j])))
+                i = j
+            else:
+                out.append(("word", words[i]))
+                i += 1
+    return out
+
+
+def _same_word(a: str, b: str) -> bool:
+    a, b = a.lower(), b.lower()
+    return a == b or a == b + "s" or b == a + "s"
+
+
+@dataclass(frozen=True)
+class Grounding:
+    """What :func:`ground` did: the rewritten ``sub_instructions``, whether the two instructions shared a
+    template (``aligned``), the entity ``mapping`` ("kind: demo phrase" -> episode phrase) and the colours
+    it ``dropped``."""
+
+    sub_instructions: list[str]
+    aligned: bool
+    mapping: dict[str, str] = field(default_factory=dict)
+    dropped: list[str] = field(default_factory=list)
+    reason: str = ""
+
+    def to_dict(self) -> dict:
+        return {"aligned": self.aligned, "mapping": dict(self.mapping), "dropped": list(self.dropped),
+                "reason": self.reason}
+
+
+def _entity_map(demo_instruction: str, instruction: str) -> tuple[dict[tuple[str, str], str] | None, str]:
+    a, b = chunks(demo_instruction), chunks(instruction)
+    if [k for k, _ in a] != [k for k, _ in b]:
+        return None, "the two instructions do not share a template (their entities differ in kind or number)"
+    m: dict[tuple[str, str], str] = {}
+    for (kind, x), (_, y) in zip(a, b, strict=True):
+        if kind == "word" or (kind == "shape" and x != y and _same_word(x, y)):  # "blocks" / "block" alike
+            if not _same_word(x, y):
+                return None, f"the two instructions do not share a template ({x!r} vs {y!r})"
+            continue
+        if m.get((kind, x), y) != y:
+            return None, f"the demonstration's {kind} {x!r} stands for both {m[(kind, x)]!r} and {y!r}"
+        m[(kind, x)] = y
+    return m, ""
+
+
+def _complete_places(m: dict[tuple[str, str], str], sentences: Sequence[str]) -> None:
+    """Map the one unmapped one-word place to the one unused one, when the mapping already covers the others
+    of that class (the places the demonstration mentions)."""
+    seen = {x for s in sentences for kind, x in chunks(s) if kind == "place" and len(x.split()) == 1}
+    dom = {x for (kind, x) in m if kind == "place" and len(x.split()) == 1}
+    if not dom:
+        return
+    image = {y for (kind, x), y in m.items() if kind == "place" and len(x.split()) == 1}
+    free_from, free_to = seen - dom, (seen | dom) - image
+    if len(free_from) == 1 and len(free_to) == 1:
+        m[("place", free_from.pop())] = free_to.pop()
+
+
+def ground(sub_instructions: Sequence[str], demo_instruction: str | None, instruction: str) -> Grounding:
+    """The demonstration's ``sub_instructions`` rewritten for this episode (see the module docstring).
+
+    >>> ground(["put the gray flower in the brown box"], "pack the flower in the brown box",
+    ...        "pack the cross in the brown box").sub_instructions
+    ['put the cross in the brown box']
+    >>> ground(["put the red block on the left"], "stack the blocks", "sort the blocks").aligned
+    False
+    """
+    subs = [str(s) for s in sub_instructions]
+    if not demo_instruction:
+        return Grounding(subs, False, reason="the demonstration came without its instruction")
+    m, why = _entity_map(str(demo_instruction), str(instruction))
+    if m is None:
+        return Grounding(subs, False, reason=why)
+    _complete_places(m, [*subs, str(demo_instruction)])
+    out, dropped = [], []
+    for s in subs:
+        parts = []
+        for kind, x in chunks(s):
+            if (kind, x) in m:
+                parts.append(m[(kind, x)])
+            elif kind == "colour":
+                dropped.append(x)
+            else:
+                parts.append(x)
+        out.append(re.sub(r" ([,.;:!?])", r"\1", " ".join(parts)))
+    return Grounding(out, True, {f"{k}: {x}": y for (k, x), y in m.items()}, sorted(set(dropped)))

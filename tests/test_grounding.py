@@ -1,0 +1,102 @@
+"""Grounding a demonstration's captions in the episode (pipelines.planning.grounding) and in the loop."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import pytest
+
+import pipelines.tasks  # noqa: F401  (registers the envs)
+from pipelines.planning.grounding import chunks, ground
+
+
+def test_pyramid_colours_map_by_role_and_swaps_stay_swaps():
+    demo = ("build a pyramid on the stand: the blue, cyan and green blocks on the bottom row from left to right, "
+            "the yellow and brown blocks in the middle row and the red block on top")
+    here = ("build a pyramid on the stand: the red, cyan and blue blocks on the bottom row from left to right, "
+            "the brown and yellow blocks in the middle row and the green block on top")
+    caps = ["put the blue block on the left of the stand", "put the green block on the right of the stand",
+            "put the yellow block on the blue and cyan blocks", "put the red block on the yellow and brown blocks"]
+    g = ground(caps, demo, here)
+    assert g.aligned and not g.dropped
+    assert g.sub_instructions == ["put the red block on the left of the stand",
+                                  "put the blue block on the right of the stand",
+                                  "put the brown block on the red and cyan blocks",
+                                  "put the green block on the brown and yellow blocks"]
+
+
+def test_hanoi_completes_the_third_peg_and_drops_the_demonstrations_disk_colours():
+    caps = ["move the small red disk to the right peg", "move the medium cyan disk to the middle peg",
+            "move the small red disk to the middle peg", "move the large green disk to the right peg"]
+    g = ground(caps, "move the tower from the left peg to the right peg",
+               "move the tower from the middle peg to the left peg")
+    # left -> middle and right -> left from the instructions; middle -> right is the one peg left
+    assert g.sub_instructions == ["move the small disk to the left peg", "move the medium disk to the right peg",
+                                  "move the small disk to the right peg", "move the large disk to the left peg"]
+    assert g.dropped == ["cyan", "green", "red"]
+    assert g.mapping["place: middle"] == "right"
+
+
+def test_multiword_names_and_plurals_and_unknown_shapes():
+    g = ground(["put the gray letter E in the brown box"], "pack the letter E in the brown box",
+               "pack the L-shaped block in the brown box")
+    assert g.sub_instructions == ["put the L-shaped block in the brown box"]
+    # "block" / "blocks" is the same template word; the bowl colour maps, the block colour too
+    g = ground(["put the brown block in the green bowl"] * 3, "put the brown blocks in a green bowl",
+               "put the red block in a dark purple bowl")
+    assert g.aligned and g.sub_instructions == ["put the red block in the dark purple bowl"] * 3
+    assert chunks("the dark purple bowl")[1] == ("colour", "dark purple")
+
+
+@pytest.mark.parametrize("demo, here", [
+    ("move the tower from the left peg to the right peg", "stack the blocks into a tower"),  # other words
+    ("put the red block in a blue bowl", "put the red block in a bowl"),                    # other entity count
+    ("put the red block in the red bowl", "put the blue block in the green bowl"),          # red stands for two
+    (None, "put the red block in a blue bowl"),                                             # no instruction
+])
+def test_instructions_without_a_shared_template_leave_the_captions_alone(demo, here):
+    caps = ["put the red block in the blue bowl"]
+    g = ground(caps, demo, here)
+    assert not g.aligned and g.reason and g.sub_instructions == caps and not g.mapping
+
+
+def test_identical_instructions_keep_named_colours_and_drop_the_others():
+    same = "push the pile of gray blocks into the yellow square"
+    g = ground(["push the gray blocks into the yellow zone", "put one end of the cyan rope at the left"], same, same)
+    assert g.sub_instructions == ["push the gray blocks into the yellow zone", "put one end of the rope at the left"]
+    assert g.dropped == ["cyan"]
+
+
+def _agent(captioner: dict, ground_flag: bool = True):
+    from pipelines.agents.multireact import MultiReActAgent
+
+    return MultiReActAgent(name="t", actor={"kind": "cap"}, captioner=captioner, reward={"kind": "none"},
+                           demo={"seed_offset": 60000, "test_seed_start": 100000}, retries=0, max_steps=20,
+                           ground=ground_flag)
+
+
+@pytest.mark.parametrize("task, seed", [("towers_of_hanoi", 100001), ("put_block_in_bowl", 100000)])
+def test_the_loop_grounds_a_perfect_demonstration_and_solves_the_episode(task, seed):
+    env = gym.make(f"ravens/{task}-v0", level="seen").unwrapped
+    try:
+        obs, info = env.reset(seed=seed)
+        demo = _agent({"kind": "demonstration"}).demo.demonstration(env)
+        mine = [g["text"] for g in env.episode.subgoals]
+        assert demo.instruction != env.episode.prompt and list(demo.sub_instructions) != mine  # another seed
+        agent = _agent({"kind": "demonstration"})
+        res = agent.run_episode(env, obs, info)
+        assert res.outcome == "success" and res.score == 1.0
+        cap = res.trace[0]
+        assert cap["tool"] == "video_captioning" and demo.instruction in cap["observation"]
+        assert "In this episode:" in cap["observation"]
+        assert "grounding" in agent.describe() and agent.describe()["grounding"].startswith("the demonstration's")
+
+        obs, info = env.reset(seed=seed)  # the same captions as written name the demonstration's objects
+        res = _agent({"kind": "demonstration"}, ground_flag=False).run_episode(env, obs, info)
+        assert res.score < 1.0 and "In this episode:" not in res.trace[0]["observation"]
+    finally:
+        env.close()
+
+
+def test_the_loop_rejects_a_non_boolean_ground():
+    with pytest.raises(ValueError, match="ground must be true or false"):
+        _agent({"kind": "demonstration"}, ground_flag="yes")  # type: ignore[arg-type]
