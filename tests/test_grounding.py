@@ -36,6 +36,17 @@ def test_hanoi_completes_the_third_peg_and_drops_the_demonstrations_disk_colours
     assert g.mapping["place: middle"] == "right"
 
 
+def test_the_side_shared_by_two_corners_follows_them():
+    caps = ["put one end of the cyan rope at the bottom left corner",
+            "put the other end of the cyan rope at the bottom right corner",
+            "straighten the cyan rope along the bottom side of the square"]
+    g = ground(caps, "align the rope from the bottom left corner to the bottom right corner of the square",
+               "align the rope from the top left corner to the bottom left corner of the square")
+    assert g.sub_instructions == ["put one end of the rope at the top left corner",
+                                  "put the other end of the rope at the bottom left corner",
+                                  "straighten the rope along the left side of the square"]
+
+
 def test_multiword_names_and_plurals_and_unknown_shapes():
     g = ground(["put the gray letter E in the brown box"], "pack the letter E in the brown box",
                "pack the L-shaped block in the brown box")

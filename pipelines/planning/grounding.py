@@ -14,7 +14,9 @@ offline planner does it with :func:`ground`, deterministically:
 2. When the two instructions share a template (the same chunk kinds and the same plain words, a
    plural ``s`` aside), the k-th entity of the demonstration's instruction maps to the k-th entity
    of this episode's ("pyramid: the blue, cyan and green blocks ..." -> "the red, cyan and green
-   blocks ..." maps blue -> red). A closed class of places (one-word places here) is completed when
+   blocks ..." maps blue -> red). A one-word place shared by mapped places follows their shared word
+   (align the rope from the "bottom left" to the "bottom right" corner -> "top left" / "bottom left":
+   the "bottom" side becomes the "left" side), and a closed class of one-word places is completed when
    exactly one value is left on each side (towers of hanoi names two of the three pegs).
 3. Every caption is rewritten with the mapping, all at once (a swap stays a swap). A colour the
    mapping does not know is dropped: it names one of the demonstration's objects, which this episode
@@ -127,6 +129,23 @@ def _entity_map(demo_instruction: str, instruction: str) -> tuple[dict[tuple[str
     return m, ""
 
 
+def _shared_places(m: dict[tuple[str, str], str], sentences: Sequence[str]) -> None:
+    """Map an unmapped one-word place that is the one word shared by two or more mapped places to the one
+    word their images share: "bottom" of "bottom left" -> "top left" and "bottom right" -> "bottom left"
+    becomes "left" (the side that joins the two corners)."""
+    multi = {x: y for (kind, x), y in m.items() if kind == "place" and len(x.split()) > 1}
+    for s in sentences:
+        for kind, x in chunks(s):
+            if kind != "place" or len(x.split()) != 1 or ("place", x) in m:
+                continue
+            runs = [r for r in multi if x in r.split()]
+            if len(runs) < 2 or set.intersection(*(set(r.split()) for r in runs)) != {x}:
+                continue
+            image = set.intersection(*(set(multi[r].split()) for r in runs))
+            if len(image) == 1:
+                m[("place", x)] = image.pop()
+
+
 def _complete_places(m: dict[tuple[str, str], str], sentences: Sequence[str]) -> None:
     """Map the one unmapped one-word place to the one unused one, when the mapping already covers the others
     of that class (the places the demonstration mentions)."""
@@ -155,6 +174,7 @@ def ground(sub_instructions: Sequence[str], demo_instruction: str | None, instru
     m, why = _entity_map(str(demo_instruction), str(instruction))
     if m is None:
         return Grounding(subs, False, reason=why)
+    _shared_places(m, subs)
     _complete_places(m, [*subs, str(demo_instruction)])
     out, dropped = [], []
     for s in subs:
