@@ -62,6 +62,29 @@ log = logging.getLogger("pipelines.train_captioner")
 _abs = repo_path  # one definition: pipelines.config.repo_path
 
 
+def copy_parts(spec: Any) -> dict[str, tuple[str, ...]]:
+    """``captioner.copy_suites`` as {suite: name parts copied from the tags}: a list of suites copies texture
+    and shape names; a mapping names the parts per suite (``{vima: [texture, shape], ravens: [texture]}``).
+
+    >>> copy_parts(["vima"]), copy_parts({"ravens": ["texture"]})
+    ({'vima': ('texture', 'shape')}, {'ravens': ('texture',)})
+    """
+    if not spec:
+        return {}
+    if isinstance(spec, str):
+        raise ValueError(f"captioner.copy_suites must be a list of suites or a mapping suite -> parts, got {spec!r}")
+    if not hasattr(spec, "items"):
+        return {str(s): ("texture", "shape") for s in spec}
+    out = {}
+    for suite, parts in spec.items():
+        bad = [x for x in (parts or []) if x not in ("texture", "shape")]
+        if bad or not parts:
+            raise ValueError(f"captioner.copy_suites.{suite}: parts must be a non-empty list of texture / shape, "
+                             f"got {parts!r}")
+        out[str(suite)] = tuple(str(x) for x in parts)
+    return out
+
+
 def model_config(cfg: DictConfig, episodes: Sequence = ()):
     """The :class:`~pipelines.models.captioner.CaptionerConfig` of ``cfg.captioner.model``; with the
     training ``episodes``, object tags (``captioner.tag_heads``) named from the tower's classes."""
@@ -269,8 +292,10 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     known = tower_names(_abs(mcfg.vision_source), mcfg.tags) if mcfg.slots else None
     # training captions: with slots the objects' names become pointer words ([TEX] [SHP]) + their slots, in
     # the suites whose objects the tower was pretrained on (copy_suites); elsewhere the decoder names them
-    copy = set(cc.get("copy_suites") or [])
-    targets = [slot_caption_targets(train_eps[ex.episode], ex.subgoals, f, known)
+    copy = copy_parts(cc.get("copy_suites"))
+    known_in = {suite: {h: (known[h] if h in parts else {}) for h in known} for suite, parts in copy.items()} \
+        if known is not None else {}
+    targets = [slot_caption_targets(train_eps[ex.episode], ex.subgoals, f, known_in[suites[ex.episode]])
                if mcfg.slots and suites[ex.episode] in copy else (list(ex.texts), [])
                for ex, f in zip(examples, example_frames, strict=True)]
     if mcfg.tokenizer == "words":
@@ -337,6 +362,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     base_fp = {"model": mcfg.to_dict(), "seed": int(cfg.seed), "rename": rename_p,
                "data": sidecar_hash(demos) + (sidecar_hash(ravens) if ravens_test else ""),
                "code": code_hash(*code_modules()), "clips": bool(cc.clips),
+               "copy": {k: list(v) for k, v in copy.items()},
                "test_per_task": int(cc.test_per_task)}
     train_modules = tuple(t for t in lc["train_modules"] if mcfg.slots or t not in SLOT_MODULES)
     plan = [Phase("base", tc, make_batch_fn(tc))] if tc is not None else []

@@ -23,7 +23,12 @@ training tasks), ``val``, and, from ``reward.heldout_dir`` (the ``demos_heldout`
 ``test_L2`` (texture pools swapped) and ``test_L3`` (held-out shapes and textures); a further
 suite's sets carry its name (``ravens/test_id``) and ``per_suite`` groups them; overall, before /
 after, per sub-goal kind and per task, ``other_agreement`` on the "other" pairs (with the start
-frame, "before" alone is easy: nothing changed), plus the extended pairs. Outputs:
+frame, "before" alone is easy: nothing changed), plus the extended pairs. The direct pairs alone do
+not show that the reward reads the sentence: a detector of "the frame changed since the start"
+(``change_detector``, computed beside) agrees on every one of them. ``discriminative_agreement`` pools
+the pairs where it fails by construction - ``other`` (a real change that is not this sub-goal) and
+``swapped`` (this change, another object's or place's sentence) - which a reward must read the
+sentence to get right (the detector scores 0 there). Outputs:
 ``reward.out_dir`` (models/reward/: config.json, tokenizer/, model.safetensors, adapter/ when LoRA
 is on, metrics.json), the learning curve (``reward.curve`` .csv/.json, ``reward.figure``), the
 headline figures for DVC (``reward.headline``); checkpoints in ``reward.checkpoint_dir``.
@@ -123,12 +128,22 @@ def agreement(model, cache, name: str, episodes: list, examples: Sequence, batch
     def rate(mask) -> float | None:
         return round(float(ok[mask].mean()), 4) if mask.any() else None
 
+    # what a detector of "something changed since the start frame" says (it never reads the sentence): it is
+    # right on every direct pair (before: start = now) and wrong on every discriminative one
+    changed = np.array([ex.start != ex.frame for ex in examples])
+    discriminative = other | swapped
+
+    def base_rate(mask) -> float | None:
+        return round(float((changed == truth)[mask].mean()), 4) if mask.any() else None
+
     kinds = np.array([episodes[ex.episode].sub_instructions[ex.subgoal].get("kind", "?") for ex in examples])
     tasks = np.array([episodes[ex.episode].task for ex in examples])
     return {"pairs": int(direct.sum()), "agreement": rate(direct), "after_agreement": rate(direct & truth),
             "before_agreement": rate(direct & ~truth), "said_holds_rate": round(float(said[direct].mean()), 4),
             "other_pairs": int(other.sum()), "other_agreement": rate(other), "all_agreement": rate(direct | other),
             "swapped_pairs": int(swapped.sum()), "swapped_agreement": rate(swapped),
+            "discriminative_agreement": rate(discriminative),
+            "change_detector": {"agreement": base_rate(direct), "discriminative_agreement": base_rate(discriminative)},
             "per_kind": {k: {"pairs": int((direct & (kinds == k)).sum()), "agreement": rate(direct & (kinds == k)),
                              "other_agreement": rate(other & (kinds == k)),
                              "swapped_agreement": rate(swapped & (kinds == k))} for k in sorted(set(kinds))},
@@ -331,12 +346,13 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             metrics["per_suite"].setdefault(suite, {})[name.split("/")[-1]] = {
                 k: metrics[name][k] for k in ("pairs", "agreement", "after_agreement", "before_agreement",
                                               "other_pairs", "other_agreement", "all_agreement",
-                                              "swapped_pairs", "swapped_agreement")}
+                                              "swapped_pairs", "swapped_agreement", "discriminative_agreement")}
     metrics["latency_ms_per_pair"] = _latency(model, evals.get("test_id", []))
     metrics["eval_seconds"] = round(time.perf_counter() - t1, 1)
     if metrics.get("test_id", {}).get("pairs"):
         metrics["test_id_agreement"] = metrics["test_id"]["agreement"]
         metrics["test_id_other_agreement"] = metrics["test_id"]["other_agreement"]
+        metrics["test_id_discriminative_agreement"] = metrics["test_id"]["discriminative_agreement"]
         ood = [metrics[k]["agreement"] for k in metrics if k.startswith("test_L") and metrics[k].get("agreement")]
         if ood:
             metrics["test_ood_agreement"] = round(float(np.mean(ood)), 4)
@@ -382,7 +398,9 @@ def readme(rc: DictConfig, metrics: dict[str, Any]) -> str:
         return "-" if v is None else f"{v:.3f}"
 
     rows = "\n".join(f"| {k} | {v['pairs']} | {f(v['agreement'])} | {f(v['after_agreement'])} | "
-                     f"{f(v['before_agreement'])} | {v.get('other_pairs', 0)} | {f(v.get('other_agreement'))} |"
+                     f"{f(v['before_agreement'])} | {v.get('other_pairs', 0)} | {f(v.get('other_agreement'))} | "
+                     f"{v.get('swapped_pairs', 0)} | {f(v.get('swapped_agreement'))} | "
+                     f"{f(v.get('discriminative_agreement'))} |"
                      for k, v in metrics.items() if isinstance(v, dict) and v.get("pairs")
                      and k.split("/")[-1].startswith(("test_", "val")))
     return f"""# {rc.out_dir}: MultiReAct reward (CLIP-style dual encoder)
@@ -400,12 +418,16 @@ r = sentence_reward(start_frame, frame, "put the red block into the blue bowl", 
 
 Agreement of the reward's decision (positive >= negative) with the ground truth on the frame before and
 the frame after each held-out sub-goal, both judged from the frame where the sub-goal started ("agreement");
-"other": the change of an earlier sub-goal judged against a later one's sentence (it must not hold yet).
+"other": the change of an earlier sub-goal judged against a later one's sentence (it must not hold yet);
+"swapped": the sub-goal's own change judged against a sentence naming another object, place or angle;
+"discriminative": other and swapped pooled. A detector of "the frame changed" (it never reads the sentence)
+agrees on every direct pair and on no discriminative one: only the discriminative column shows the reward
+reads what the sentence says.
 Sets: `val` / `test_id` (held-out episodes of the training tasks), `test_L2` / `test_L3` (other levels),
 prefixed by the suite for suites other than the first (`ravens/test_id`).
 
-| set | pairs | agreement | after (holds) | before (does not) | other pairs | other agreement |
-|---|---|---|---|---|---|---|
+| set | pairs | agreement | after | before | other pairs | other | swapped pairs | swapped | discriminative |
+|---|---|---|---|---|---|---|---|---|---|
 {rows}
 
 Target (issue 5): agreement >= {rc.target_agreement} (reached: {metrics.get('target_reached')}).

@@ -232,3 +232,15 @@ def test_train_captioner_stage_with_slots_on_two_suites(tiny_demos, tmp_path):  
     assert meta["captioner"]["slots"] and set(meta["captioner"]["tags"]) == {"texture", "shape"}
     back = Captioner.from_pretrained(tmp_path / "captioner")
     assert "[TEX]" in back.tokenizer.get_vocab() and hasattr(back, "pointer")
+
+
+def test_copy_suites_name_the_parts_copied_per_suite():
+    from pipelines.train_captioner import copy_parts
+
+    assert copy_parts(None) == {} and copy_parts(["vima", "ravens"]) == {"vima": ("texture", "shape"),
+                                                                          "ravens": ("texture", "shape")}
+    assert copy_parts({"vima": ["texture", "shape"], "ravens": ["texture"]})["ravens"] == ("texture",)
+    with pytest.raises(ValueError, match="copy_suites.ravens"):
+        copy_parts({"ravens": ["colour"]})
+    with pytest.raises(ValueError, match="list of suites"):
+        copy_parts("vima")

@@ -260,6 +260,11 @@ def test_train_reward_stage_few_steps(tiny_demos, tmp_path):  # noqa: F811
     assert t["pairs"] == 8 and 0.0 <= t["agreement"] <= 1.0   # 1 + 1 + 2 sub-goals, before and after each
     assert t["other_pairs"] == 1 and t["other_agreement"] in (0.0, 1.0)  # same_shape's 2nd judged on its 1st move
     assert t["swapped_pairs"] >= 4 and 0.0 <= t["swapped_agreement"] <= 1.0  # counterfactual sentences
+    # "the frame changed" agrees on every direct pair and no discriminative (other + swapped) one
+    assert t["change_detector"] == {"agreement": 1.0, "discriminative_agreement": 0.0}
+    n_disc = t["other_pairs"] + t["swapped_pairs"]
+    assert round(t["discriminative_agreement"] * n_disc) == round(
+        t["other_agreement"] * t["other_pairs"] + t["swapped_agreement"] * t["swapped_pairs"])
     assert set(t["per_kind"]) >= {"put_in", "rotate"}
     assert m["ravens/test_L1"]["pairs"] == 8                   # the second suite's sets carry its prefix
     assert set(m["per_suite"]) == {"vima", "ravens"} and m["per_suite"]["ravens"]["test_L1"]["pairs"] == 8
