@@ -436,7 +436,11 @@ captioner:
   ravens_dir: data/demos_ravens/lerobot
   ravens_repo_id: local/ravens_demos
   copy_suites:
-  - vima
+    vima:
+    - texture
+    - shape
+    ravens:
+    - texture
   camera: top
   out_dir: models/captioner
   headline: reports/metrics/captioner.json
@@ -444,7 +448,7 @@ captioner:
   curve: reports/curves/captioner_learning_curve
   figure: reports/figures/captioner_learning_curve.png
   test_per_task: 4
-  clips: true
+  clips: false
   eval_batch_size: 32
   eval_episodes: 34
   tag_heads:

@@ -14,9 +14,11 @@ repo_id: ${demos.repo_id}               # LeRobot repo id stored in both dataset
 ravens_dir: data/demos_ravens/lerobot   # input: the ravens suite's demos (stage demos_ravens), trained on beside vima's
                                         # and evaluated apart (set test_ravens); skipped if absent (null = never)
 ravens_repo_id: local/ravens_demos      # LeRobot repo id stored in that dataset
-copy_suites: [vima]                     # model.slots: suites whose object names the decoder copies from the tower's tags
-                                        # (pointer words); elsewhere it writes them: the tower was pretrained on vima
-                                        # scenes, has no class for most ravens shapes and names 25% of their colours right
+copy_suites:                            # model.slots: per suite, the name parts the decoder copies from the tower's tags
+  vima: [texture, shape]                # (pointer words); the rest it writes itself. The tower was pretrained on vima
+  ravens: [texture]                     # scenes: it names ravens blocks' and bowls' colours right but has no class for
+                                        # most ravens shapes (copying its shape tags there: ravens 1%; textures only and
+                                        # no clips: 16.2%, measured 2026-12-18). A list of suites copies both parts
 camera: top                             # which camera's video the captioner reads (top | front)
 out_dir: models/captioner               # config.json, tokenizer/, model.safetensors, adapter/, metrics.json (rewritten)
 headline: reports/metrics/captioner.json     # three numbers dvc.yaml declares as metrics (detail: out_dir/metrics.json)
@@ -24,7 +26,9 @@ checkpoint_dir: .checkpoints/captioner  # base/ and lora/ periodic checkpoints; 
 curve: reports/curves/captioner_learning_curve   # learning curve as <curve>.csv and <curve>.json
 figure: reports/figures/captioner_learning_curve.png
 test_per_task: 4                        # last N episodes (by seed) of every task held out for evaluation
-clips: true                             # also train on every contiguous run of sub-goals of an episode
+clips: false                            # also train on every contiguous run of sub-goals of an episode. Off: with them
+                                        # the decoder stopped after 4 sentences on 6-7 sub-goal videos, its own training
+                                        # ones included (ravens count accuracy 0.39 -> 0.89 without; vima unchanged)
 eval_batch_size: 32                     # videos per generate() call
 eval_episodes: 34                       # held-out episodes decoded at curve points (null = all; the final eval uses all)
 tag_heads: [texture, shape]             # object tags: the tower's texture / shape class names of each token, as word
