@@ -161,8 +161,10 @@ class TrainConfig:
 
 @dataclass
 class TrainResult:
-    """How a run ended: ``stopped_by`` is max_steps / max_minutes / non_finite_loss / finished
-    (an already finished run was loaded); ``message`` says it in words."""
+    """How a run ended: ``stopped_by`` is max_steps / max_minutes / non_finite_loss; ``resumed`` is
+    true when an already finished run was loaded instead of trained (``stopped_by`` is then how that
+    run stopped, so a run the clock cut short stays ``cut_short`` on every later load); ``message``
+    says it in words."""
 
     step: int
     stopped_by: str
@@ -171,6 +173,7 @@ class TrainResult:
     curve: LearningCurve
     checkpoint: Path | None = None
     samples: int = 0
+    resumed: bool = False
 
     @property
     def ok(self) -> bool:
@@ -187,7 +190,7 @@ class TrainResult:
         stopped (``cut_short`` true when the clock cut it), minutes and training throughput."""
         minutes = self.elapsed_s / 60
         return {"steps": int(self.step), "max_steps": int(config.max_steps), "stopped_by": self.stopped_by,
-                "cut_short": self.cut_short, "minutes": round(minutes, 2),
+                "cut_short": self.cut_short, "resumed": self.resumed, "minutes": round(minutes, 2),
                 "samples_per_s": round(self.step * config.batch_size * world / self.elapsed_s, 2) if self.elapsed_s else None,
                 "threads": config.threads, "world": int(world)}
 
@@ -542,8 +545,12 @@ class Trainer:
                 and self.step < cfg.max_steps):
             self.finished = False  # stopped by an earlier, smaller wall-clock budget: train on
         if self.finished:
-            return TrainResult(self.step, "finished", f"{self.name}: already trained ({resumed})", self.elapsed_s,
-                               self.curve, resumed)
+            if self.stopped_by == "max_minutes" and self.is_main:
+                print(f"WARNING: {self.name}: phase {self.phase!r} loaded from {resumed} was CUT SHORT by the "
+                      f"safety cap at step {self.step} of {cfg.max_steps}: its weights are of a shorter run than "
+                      f"configured.", file=sys.stderr, flush=True)
+            return TrainResult(self.step, self.stopped_by or "max_steps", f"{self.name}: already trained ({resumed})",
+                               self.elapsed_s, self.curve, resumed, resumed=True)
         cpu0 = time.process_time()
         bar = tqdm(total=cfg.max_steps, initial=self.step, desc=f"{self.name}:{self.phase}", unit="step",
                    file=sys.stderr, mininterval=2.0,

@@ -204,8 +204,8 @@ def test_train_captioner_stage_few_steps_and_resume(tiny_demos, tmp_path):  # no
     assert "| test_L1 | 3 |" in (out / "README.md").read_text()
     # a finished run is not re-run: both phases resume from their final checkpoints
     again = train_captioner.run(cfg)
-    assert again["train"]["phases"]["base"]["stopped_by"] == "finished"
-    assert again["train"]["phases"]["lora"]["stopped_by"] == "finished"
+    assert [again["train"]["phases"][p]["stopped_by"] for p in ("base", "lora")] == ["max_steps"] * 2
+    assert all(again["train"]["phases"][p]["resumed"] for p in ("base", "lora"))
     assert again["test_L1"]["sub_instruction_accuracy"] == t["sub_instruction_accuracy"]
     # the saved model serves the tool
     from pipelines.models.demo_clips import iter_episode_videos

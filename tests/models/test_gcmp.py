@@ -221,7 +221,7 @@ def test_train_gcmp_stage_few_steps_on_rendered_scenes(tiny_vision):
     assert all(len(d.box) == 4 and 0 <= d.score <= 1 for d in dets)
     # a second run resumes the finished phases instead of training again
     again = train_gcmp.run(cfg)
-    assert again["phases"]["base"]["stopped_by"] == "finished"
+    assert again["phases"]["base"]["stopped_by"] == "max_steps" and again["phases"]["base"]["resumed"]
 
 
 def test_published_style_vision_tower_by_local_path(tmp_path):

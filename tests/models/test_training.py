@@ -80,7 +80,9 @@ def test_resume_after_kill_reproduces_uninterrupted_run(tmp_path):
     # a finished run is not trained again
     third = Trainer("run", _model(seed=5), _config(), _loss_fn, _batch_fn, checkpoint_dir=tmp_path / "run",
                     fingerprint="x")
-    assert third.fit().stopped_by == "finished"
+    res3 = third.fit()
+    assert res3.resumed and res3.stopped_by == "max_steps" and not res3.cut_short  # how it stopped, not "finished"
+    assert res3.summary(_config())["resumed"] is True and res.summary(_config())["resumed"] is False
     assert all(torch.equal(_weights(third.unwrapped)[k], want[k]) for k in want)
 
 
@@ -120,6 +122,11 @@ def test_wall_clock_budget_stops_early(tmp_path):
     assert summary["cut_short"] is True and summary["steps"] == res.step and summary["max_steps"] == 10_000
     # the schedule follows the steps, never the clock: cut early, the lr is still near its peak
     assert t.scheduler.get_last_lr()[0] == pytest.approx(0.01 * (1 - res.step / 10_000), rel=1e-3)
+    # loaded again under the same cap (dvc repro of an unchanged stage), it is still reported cut short
+    again = Trainer("slow", _model(), t.config, _loss_fn, slow_batches, checkpoint_dir=tmp_path, fingerprint="s")
+    res2 = again.fit()
+    assert res2.resumed and res2.step == res.step and res2.stopped_by == "max_minutes" and res2.cut_short
+    assert res2.summary(t.config)["cut_short"] is True
 
 
 def test_a_run_is_the_same_whatever_the_clock_and_the_machine_load(tmp_path):
@@ -249,7 +256,9 @@ def test_train_phases_runs_in_order_on_one_axis_and_resumes_finished_phases(tmp_
     assert steps == sorted(steps) and steps[-1] == 10  # the second phase counts on from the first
     assert {r["phase"] for r in run.curve.rows} == {"base", "lora"}
     again = train_phases("t", _model(), _plan(), _loss_fn, checkpoint_dir=tmp_path, fingerprint_base={"data": "a"})
-    assert [again.phases[p]["stopped_by"] for p in again.phases] == ["finished", "finished"]
+    assert [again.phases[p]["stopped_by"] for p in again.phases] == ["max_steps", "max_steps"]
+    assert [again.phases[p]["resumed"] for p in again.phases] == [True, True]
+    assert [run.phases[p]["resumed"] for p in run.phases] == [False, False]
     assert _same(run.model, again.model)
 
 
