@@ -177,6 +177,30 @@ def with_group(cfg: DictConfig, group: str, option: str = "default") -> DictConf
     return OmegaConf.create(OmegaConf.to_container(merged, resolve=True))
 
 
+HASH_SEED = "0"
+
+
+def pin_hash_seed() -> None:
+    """Re-run this command under ``PYTHONHASHSEED=0`` unless it already is (then return at once).
+
+    Python salts ``str`` hashes per process, so the iteration order of a set of strings changes from run
+    to run. Libraries we write datasets with depend on it: LeRobot stores an episode's task list as
+    ``list(set(tasks))`` and merges its stats over a set of keys, so two runs of the same demos stage
+    wrote the same frames under different metadata bytes, and DVC saw a changed output. A fixed hash
+    seed makes every stage's output byte-identical run to run. The process is replaced (``os.execv``:
+    same pid, same arguments), before any work is done; ``stage_main`` calls this when a stage runs as
+    a program, never in-process (tests), where the interpreter's seed cannot change any more.
+    """
+    import os
+
+    if os.environ.get("PYTHONHASHSEED") == HASH_SEED or not getattr(sys, "orig_argv", None):
+        return
+    os.environ["PYTHONHASHSEED"] = HASH_SEED
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os.execv(sys.executable, [sys.executable, *sys.orig_argv[1:]])
+
+
 def stage_main(run: Callable[[DictConfig], dict], argv: Sequence[str] | None = None,
                headline: Callable[[DictConfig, dict], Any] | None = None,
                omp_wait_policy: str | None = None) -> int:
@@ -191,6 +215,8 @@ def stage_main(run: Callable[[DictConfig], dict], argv: Sequence[str] | None = N
     import logging
     import os
 
+    if argv is None:  # run as a program (`python -m pipelines.X`), not called in-process
+        pin_hash_seed()
     if omp_wait_policy and "OMP_WAIT_POLICY" not in os.environ:
         if "torch" in sys.modules:  # libgomp read the policy when torch loaded: too late to change it
             logging.getLogger(__name__).warning("torch is already loaded: OMP_WAIT_POLICY=%s not applied",

@@ -131,3 +131,29 @@ def test_training_stages_ask_for_the_active_openmp_policy_before_torch_loads():
     assert "POLICY PASSIVE" in out.stdout, out.stderr[-1500:]
     for stage in ("pretrain_vision", "train_gcmp", "train_actor", "train_reward", "train_captioner"):
         assert 'omp_wait_policy="ACTIVE"' in (ROOT / "pipelines" / f"{stage}.py").read_text(), stage
+
+
+def test_a_stage_run_as_a_program_pins_the_hash_seed(tmp_path):
+    """stage_main re-runs a command under PYTHONHASHSEED=0, so a set of strings iterates in one order in
+    every run; without it (the control, the same code outside stage_main) the order follows the seed."""
+    import os
+    import subprocess
+    import sys
+
+    from pipelines.config import ROOT
+
+    words = "['put the red block', 'move the small disk', 'push the pile', 'align the rope', 'pack the shape']"
+    order = f"' | '.join({{*{words}}})"
+    staged = ("import os, sys\nfrom pipelines.config import stage_main\n"
+              f"sys.exit(stage_main(lambda cfg: {{'hash_seed': os.environ['PYTHONHASHSEED'], 'order': {order}}}))")
+    plain = f"print({order})"
+    out: dict[str, list[str]] = {"staged": [], "plain": []}
+    for seed in ("1", "2"):
+        env = {**os.environ, "PYTHONHASHSEED": seed}
+        for kind, code in (("staged", staged), ("plain", plain)):
+            r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
+                               timeout=120)
+            assert r.returncode == 0, r.stderr[-2000:]
+            out[kind].append(r.stdout.strip().splitlines()[-1])
+    assert out["plain"][0] != out["plain"][1]  # the control: the seed does change the order
+    assert out["staged"][0] == out["staged"][1] and "hash_seed=0" in out["staged"][0]

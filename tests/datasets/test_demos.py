@@ -339,3 +339,24 @@ def test_regions_follow_the_top_image():
     assert sg.region_name(w, (0.26, 0.0)) == "bottom"
     assert sg.region_name(w, (0.5, 0.0)) == "centre"
     assert sg.region_name(w, (0.5, 0.4)) == "left"
+
+
+def test_the_stage_writes_the_same_bytes_whatever_the_hash_seed(tmp_path):
+    """`python -m pipelines.demos` twice, under two different PYTHONHASHSEEDs: the whole LeRobot folder is
+    byte-identical, metadata included (LeRobot keeps an episode's tasks as ``list(set(...))`` and merges
+    stats over a set of keys; unpinned, two runs of one commit wrote different meta/ bytes and DVC saw a
+    changed output). A hanoi episode has six distinct sub-instructions, so its task set has an order."""
+    trees = []
+    for seed in ("1", "2"):
+        out = tmp_path / f"s{seed}"
+        cmd = [sys.executable, "-m", "pipelines.demos", "suite=ravens", "demos.tasks=[towers_of_hanoi]",
+               "demos.levels=[seen]", "demos.episodes=1", "demos.mcap_per_task=0", "demos.image_height=64",
+               "demos.image_width=128", f"demos.out_dir={out / 'demos'}", f"demos.metrics={out / 'm.json'}",
+               f"demos.headline={out / 'h.json'}"]
+        r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300,
+                           env={**os.environ, "PIPELINES_NO_PROGRESS": "1", "PYTHONHASHSEED": seed})
+        assert r.returncode == 0, r.stderr[-2000:]
+        trees.append(_tree_hash(out / "demos" / "lerobot"))
+        episodes = pd.read_parquet(out / "demos" / "lerobot" / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+        assert len(episodes["tasks"].iloc[0]) >= 5
+    assert trees[0] == trees[1]
