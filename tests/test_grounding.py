@@ -111,3 +111,22 @@ def test_the_loop_grounds_a_perfect_demonstration_and_solves_the_episode(task, s
 def test_the_loop_rejects_a_non_boolean_ground():
     with pytest.raises(ValueError, match="ground must be true or false"):
         _agent({"kind": "demonstration"}, ground_flag="yes")  # type: ignore[arg-type]
+
+
+def test_a_misnamed_pickable_shape_snaps_to_the_one_the_instruction_names():
+    """The demonstration moves what its instruction names: with one pickable shape named, a caption's other
+    pickable shape is that one misnamed and becomes its image (plural kept); with several named, or a
+    non-pickable shape (the box, the zone), nothing snaps."""
+    g = ground(["put the gray letter V in the brown box"], "pack the cross in the brown box",
+               "pack the letter E in the brown box")
+    assert g.sub_instructions == ["put the letter E in the brown box"] and g.snapped == ["letter V"]
+    g = ground(["push the green hearts into the blue zone"], "push the pile of green blocks into the blue square",
+               "push the pile of red blocks into the cyan square")
+    assert g.sub_instructions == ["push the red blocks into the cyan zone"] and g.snapped == ["hearts"]
+    g = ground(["put the red block in the green bowl"], "put the red blocks in a green bowl",
+               "put the blue blocks in a gray bowl")
+    assert g.sub_instructions == ["put the blue block in the gray bowl"] and g.snapped == []
+    two = ground(["put the heart in the box"], "put the cross and the ring in the box",
+                 "put the star and the flower in the box")
+    assert two.sub_instructions == ["put the heart in the box"] and two.snapped == []
+    assert ground(["put the heart in the box"], "pack a shape in the box", "pack a shape in the box").snapped == []

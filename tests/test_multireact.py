@@ -314,3 +314,38 @@ def test_the_demonstration_is_another_seed_outside_the_test_range():
     finally:
         demo.close()
         env.close()
+
+
+# ------------------------------------------------------------------ the learned captioner's name constraint
+def test_constrained_names_come_from_the_suite_and_the_demonstration_instruction():
+    """``captioner.names: constrained``: colours are the suite's (every split's), pickable shapes the
+    instruction's when it names any, with the other pickable shapes' words banned; nothing is
+    constrained by an instruction that names no pickable shape (hanoi, kits), and ``free`` is free."""
+    from pipelines.agents.multireact_tools import Demonstration, LearnedCaptioner
+    from pipelines.tasks import load_suite
+
+    cap = LearnedCaptioner("models/captioner", names="constrained")
+    env = gym.make("ravens/packing_shapes-v0", level="unseen").unwrapped
+    env.reset(seed=100000)
+    colours = {c for lv in load_suite("ravens").levels.values() for c in lv.textures}
+
+    def names(instruction: str) -> dict:
+        return cap.name_set(env, Demonstration(None, instruction, 40000, ()))
+
+    packing = names("pack the letter E in the brown box")
+    assert set(packing["texture"]) == colours and {"orange", "white"} <= colours       # unseen colours too
+    assert "letter E" in packing["shape"] and "letter V" not in packing["shape"] and "bowl" in packing["shape"]
+    assert {"V", "A", "flower", "L-shaped"} <= set(packing["banned_words"])
+    assert not {"letter", "E"} & set(packing["banned_words"])
+    assert packing["needed_words"] == ["E", "letter"]
+    pyramid = names("build a pyramid on the stand: the gray, red and cyan blocks on the bottom row ...")
+    assert "block" in pyramid["shape"] and "letter" in pyramid["banned_words"]
+    assert "block" not in pyramid["banned_words"]
+    for free_of_shapes in ("move the tower from the right peg to the left peg",
+                           "put each shape into the hole of the same shape in the kit"):
+        n = names(free_of_shapes)
+        assert n["shape"] is None and n["banned_words"] == n["needed_words"] == [] and set(n["texture"]) == colours
+    assert LearnedCaptioner("models/captioner").name_set(env) is None
+    with pytest.raises(ValueError, match="captioner.names"):
+        LearnedCaptioner("models/captioner", names="loose")
+    env.close()

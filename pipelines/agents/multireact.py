@@ -181,10 +181,7 @@ class MultiReActAgent:
         t = time.perf_counter()
         demo = self.demo.demonstration(env)
         sim = time.perf_counter() - t
-        if getattr(self.captioner, "reads_labels", False):
-            raw = self.captioner(demo.frames, env, demonstration=demo)
-        else:
-            raw = self.captioner(demo.frames, env)
+        raw = self.captioner(demo.frames, env, demonstration=demo)
         shown = " ".join(f"{k + 1}. {c}." for k, c in enumerate(raw)) or "no sub-instructions"
         if not self.ground:
             ctx.captions = list(raw)

@@ -150,24 +150,69 @@ class DemonstrationCaptioner:
 
 
 class LearnedCaptioner:
-    """MultiReAct's trained captioner (``models/captioner``) on the demonstration video."""
+    """MultiReAct's trained captioner (``models/captioner``) on the demonstration video.
+
+    ``names``: which names the captioner may write (lexically constrained decoding,
+    :func:`pipelines.models.captioner.name_masks`; the tower's evidence still picks among them):
+
+    - ``free``: any class the tower knows, any word of the decoder (the figures of ``models/captioner``);
+    - ``constrained``: colours among those the demonstration's suite can show (every split's: ravens
+      objects are plain colours, so the likeliest plain colour replaces "green polka dot"); and when
+      the demonstration's instruction names pickable shapes ("pack the letter E ..."), those shapes
+      only: the words of every other pickable shape are banned from the decoder ("letter V"), whose
+      guesses name most ravens shapes (the tower knows few of them), unless the decoder's vocabulary
+      lacks a word of the allowed name (an unseen shape, "letter R"): then nothing is banned. The instruction is the one
+      grounding already reads (README: an input of ours that the paper's video-only captioner does not
+      have). Colours are not taken from it: an instruction names a colour only where it tells objects
+      apart ("pack the letter E in the brown box" does not name the letter's colour).
+    """
 
     reads_video = True
+    NAMES = ("free", "constrained")
 
-    def __init__(self, model: str = "models/captioner"):
+    def __init__(self, model: str = "models/captioner", names: str = "free"):
+        if names not in self.NAMES:
+            raise ValueError(f"captioner.names must be one of {list(self.NAMES)}, got {names!r}")
         self.model = _abs(model)
+        self.names = names
 
     def describe(self) -> str:
-        return f"learned ({self.model.name})"
+        how = ("" if self.names == "free" else
+               ", names constrained: the suite's colours, the demonstration instruction's shapes")
+        return f"learned ({self.model.name}{how})"
 
-    def __call__(self, video: np.ndarray | None, env: Any) -> list[str]:
+    def name_set(self, env: Any, demonstration: Demonstration | None = None) -> dict[str, list[str] | None] | None:
+        """The names the captioner may use for this demonstration (None: ``free``): ``texture``, the
+        suite's colours; when the instruction names shapes of objects that can be picked, ``shape``
+        those plus every other kind (bowls, stands: not constrained) and ``banned_words`` the words of
+        the other pickable shapes, which the decoder then cannot write ("letter V" when the
+        instruction packs the letter E)."""
+        if self.names == "free":
+            return None
+        from pipelines.planning.grounding import chunks
+        from pipelines.sim.shapes import SHAPES
+        from pipelines.sim.textures import get_texture
+
+        colours = sorted({get_texture(t).display for lv in env.suite.levels.values() for t in lv.textures})
+        dragged = {s.display for s in SHAPES.values() if s.kind == "dragged"}
+        said = {p for kind, p in chunks(demonstration.instruction if demonstration else "") if kind == "shape"}
+        said = {p if p in dragged or not p.endswith("s") else p[:-1] for p in said} & dragged
+        if not said:
+            return {"texture": colours, "shape": None, "banned_words": [], "needed_words": []}
+        allowed_words = {w for p in said for w in p.split()}
+        return {"texture": colours,
+                "shape": sorted(said | {s.display for s in SHAPES.values() if s.kind != "dragged"}),
+                "banned_words": sorted({w for p in dragged - said for w in p.split()} - allowed_words),
+                "needed_words": sorted(allowed_words)}
+
+    def __call__(self, video: np.ndarray | None, env: Any, demonstration: Demonstration | None = None) -> list[str]:
         from pipelines.models.captioner import video_captioning
 
         if video is None:
             raise ValueError("the learned captioner needs the demonstration video")
         if not self.model.exists():
             raise FileNotFoundError(f"captioner model {self.model} not found (stage train_captioner)")
-        return list(video_captioning(video, self.model))
+        return list(video_captioning(video, self.model, self.name_set(env, demonstration)))
 
 
 CAPTIONERS = {"ground_truth": GroundTruthCaptioner, "demonstration": DemonstrationCaptioner,

@@ -76,7 +76,7 @@ import json
 import math
 import re
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -728,6 +728,46 @@ def _build_tower(config: CaptionerConfig, root: Path | None) -> nn.Module:
     return VisionEncoder.from_pretrained(p)
 
 
+#: per tag head ("texture", "shape") the names a slot may be given (a head left out is unconstrained), and
+#: under ``"banned_words"`` the words the decoder may not write itself (names it would otherwise guess), unless
+#: a word of ``"needed_words"`` is outside its vocabulary
+NameSet = Mapping[str, Iterable[str] | None]
+
+
+def name_masks(tags: Mapping[str, Sequence[str]], names: NameSet | None) -> dict[str, torch.Tensor]:
+    """Lexically constrained naming: per tag head, a boolean mask of the classes a slot may be named by.
+
+    A slot is named by the most probable class its mask allows (:meth:`Captioner.slot_table`), so a
+    caption can only say names from ``names`` (e.g. the colours the demonstration's suite can show): the
+    tower's evidence still decides among them. Names are matched to class names case-insensitively,
+    plurals as their singular ("blocks" -> "block"); a head that ``names`` leaves out (or None), or whose
+    names match no class at all, allows every class: an impossible constraint never blanks a name.
+
+    >>> m = name_masks({"texture": ["", "red", "red swirl", "blue"], "shape": ["", "block", "bowl"]},
+    ...                {"texture": ["red", "Blue"], "shape": ["hexagon"]})
+    >>> m["texture"].tolist(), m["shape"].tolist()
+    ([False, True, False, True], [True, True, True])
+    >>> name_masks({"shape": ["", "block", "bowl"]}, {"shape": ["blocks"]})["shape"].tolist()
+    [False, True, False]
+    """
+    out = {}
+    for head, classes in tags.items():
+        if head in ("banned_words", "needed_words"):
+            continue
+        want = (names or {}).get(head)
+        lower = [str(c).lower() for c in classes]
+        if want is None:
+            out[head] = torch.ones(len(classes), dtype=torch.bool)
+            continue
+        allowed = set()
+        for w in want:
+            w = str(w).lower().strip()
+            allowed |= {w} if w in lower or not w.endswith("s") else {w, w[:-1]}
+        mask = torch.tensor([c in allowed and c != "" for c in lower], dtype=torch.bool)
+        out[head] = mask if bool(mask.any()) else torch.ones(len(classes), dtype=torch.bool)
+    return out
+
+
 @dataclass
 class SlotCaption:
     """A slot captioner's output: ``words`` with pointer words ([TEX], [SHP]), ``slots`` (the slot index
@@ -877,15 +917,32 @@ class Captioner(nn.Module):
         return {"input_ids": ids, "attention_mask": mask}
 
     # -- slots
-    def slot_table(self, pixel_values: torch.Tensor) -> dict[str, torch.Tensor]:
+    def name_masks(self, names: NameSet | None) -> dict[str, torch.Tensor]:
+        """Per tag head the classes a slot may be named by (see :func:`name_masks`)."""
+        return name_masks({h: self.config.tags[h] for h in ("texture", "shape")}, names)
+
+    def banned_ids(self, names: NameSet | None) -> torch.Tensor:
+        """Token ids of ``names["banned_words"]`` the tokenizer knows (the decoder never writes them); none
+        when a word of ``names["needed_words"]`` (the allowed names) is not in the vocabulary: a decoder
+        that cannot write the allowed name would only be pushed off its sentence by the ban."""
+        vocab = self.tokenizer.get_vocab()
+        if any(w not in vocab for w in (names or {}).get("needed_words") or ()):
+            return torch.zeros(0, dtype=torch.long)
+        words = sorted({w for w in (names or {}).get("banned_words") or () if w in vocab})
+        return torch.tensor([vocab[w] for w in words], dtype=torch.long)
+
+    def slot_table(self, pixel_values: torch.Tensor, names: NameSet | None = None) -> dict[str, torch.Tensor]:
         """Per video the 2 K slots (frame k's moved object, its base: index 2 k + role): ``mass`` (B, 2K),
-        ``valid`` (B, 2K) (something changed there), ``texture`` / ``shape`` (B, 2K) argmax class."""
+        ``valid`` (B, 2K) (something changed there), ``texture`` / ``shape`` (B, 2K) argmax class, over
+        the classes ``names`` allows (every class when None)."""
         enc = self.frame_encoder
         ev = [enc.slot_evidence(pixel_values[:, k]) for k in range(pixel_values.shape[1])]
         mass = torch.stack([e["mass"] for e in ev], 1).flatten(1)
         out = {"mass": mass, "valid": mass > 0.5}
+        masks = self.name_masks(names)
         for h in ("texture", "shape"):
-            out[h] = torch.stack([e["probs"][h] for e in ev], 1).flatten(1, 2).argmax(-1)
+            probs = torch.stack([e["probs"][h] for e in ev], 1).flatten(1, 2)
+            out[h] = probs.masked_fill(~masks[h].to(probs.device), -1.0).argmax(-1)
         return out
 
     def _slot_forward(self, input_ids, attention_mask, pixel_values):
@@ -938,22 +995,27 @@ class Captioner(nn.Module):
 
     # -- inference
     @torch.no_grad()
-    def decode_slots(self, pixel_values: torch.Tensor, max_new_tokens: int | None = None) -> list[SlotCaption]:
+    def decode_slots(self, pixel_values: torch.Tensor, max_new_tokens: int | None = None,
+                     names: NameSet | None = None) -> list[SlotCaption]:
         """Greedy slot captions of a batch of GIT inputs: words (pointer words kept), the slot each pointer
-        word points at, and the tower's name of every slot (``slots`` models only)."""
+        word points at, and the tower's name of every slot (``slots`` models only), among ``names``."""
         tok = self.tokenizer
         b, k = pixel_values.shape[:2]
         was_training = self.training
         self.eval()
         self._set_frames(k)
-        table = self.slot_table(pixel_values)
+        table = self.slot_table(pixel_values, names)
+        banned = self.banned_ids(names)
         ids = torch.full((b, 1), _bos(tok), dtype=torch.long, device=pixel_values.device)
         done = torch.zeros(b, dtype=torch.bool)
         pointers = torch.full((b, 0), -1, dtype=torch.long)
         ptr_ids = torch.tensor(self.pointer_ids)
         for _ in range(max_new_tokens or self.config.max_new_tokens):
             h_text, h_slots = self._slot_forward(ids, torch.ones_like(ids), pixel_values)
-            nxt = self.base.output(h_text[:, -1]).argmax(-1)
+            logits = self.base.output(h_text[:, -1])
+            if banned.numel():
+                logits[:, banned] = -math.inf
+            nxt = logits.argmax(-1)
             slot = self._pointer_logits(h_text[:, -1:], h_slots, table["valid"])[:, 0].argmax(-1)
             nxt = nxt.masked_fill(done, tok.pad_token_id)
             pointers = torch.cat([pointers, torch.where(torch.isin(nxt, ptr_ids), slot, -1)[:, None]], 1)
@@ -976,11 +1038,13 @@ class Captioner(nn.Module):
         return out
 
     @torch.no_grad()
-    def generate(self, pixel_values: torch.Tensor, max_new_tokens: int | None = None) -> list[str]:
+    def generate(self, pixel_values: torch.Tensor, max_new_tokens: int | None = None,
+                 names: NameSet | None = None) -> list[str]:
         """Greedy captions (raw text) of a batch of GIT inputs (see :meth:`pixel_values`); with ``slots``
-        the pointer words are replaced by the words of the tags of the slots they point at."""
+        the pointer words are replaced by the words of the tags of the slots they point at, the most
+        probable of the names ``names`` allows (:func:`name_masks`; a model without slots ignores it)."""
         if self.config.slots:
-            return [c.text() for c in self.decode_slots(pixel_values, max_new_tokens)]
+            return [c.text() for c in self.decode_slots(pixel_values, max_new_tokens, names)]
         tok = self.tokenizer
         b = pixel_values.shape[0]
         start = torch.full((b, 1), _bos(tok), dtype=torch.long,
@@ -988,17 +1052,18 @@ class Captioner(nn.Module):
         was_training = self.training
         self.eval()
         self._set_frames(pixel_values.shape[1])
+        banned = self.banned_ids(names).tolist()
         out = self.base.generate(pixel_values=pixel_values, input_ids=start, attention_mask=torch.ones_like(start),
                                  max_new_tokens=max_new_tokens or self.config.max_new_tokens, do_sample=False,
-                                 num_beams=1, eos_token_id=_eos(tok),
-                                 pad_token_id=tok.pad_token_id)
+                                 num_beams=1, eos_token_id=_eos(tok), pad_token_id=tok.pad_token_id,
+                                 bad_words_ids=[[t] for t in banned] or None)
         self.train(was_training)
         return tok.batch_decode(out[:, 1:], skip_special_tokens=True)
 
     @torch.no_grad()
-    def caption(self, images: torch.Tensor) -> list[list[str]]:
-        """Sub-instructions of each video: images (B, K, 3, H, W) in [0, 1]."""
-        return [parse_caption(t) for t in self.generate(self.pixel_values(images))]
+    def caption(self, images: torch.Tensor, names: NameSet | None = None) -> list[list[str]]:
+        """Sub-instructions of each video: images (B, K, 3, H, W) in [0, 1]; ``names``: see :func:`name_masks`."""
+        return [parse_caption(t) for t in self.generate(self.pixel_values(images), names=names)]
 
     # -- persistence
     def base_state_dict(self) -> dict[str, torch.Tensor]:
@@ -1146,28 +1211,29 @@ class VideoCaptioner:
         c = self.model.config
         return select_frames(keyframe_indices(np.asarray(video), **c.keyframes), c.frames, pad=c.pad_frames)
 
-    def __call__(self, video: np.ndarray | Sequence[np.ndarray]) -> list[str]:
+    def __call__(self, video: np.ndarray | Sequence[np.ndarray], names: NameSet | None = None) -> list[str]:
         v = np.asarray(video)
         if v.ndim != 4 or v.shape[-1] != 3:
             raise ValueError(f"video_captioning: expected frames (T, H, W, 3), got shape {v.shape}")
         if v.dtype != np.uint8:
             v = np.clip(v * (255.0 if v.max() <= 1.0 else 1.0), 0, 255).astype(np.uint8)
         images = video_tensor(v[self.frames_of(v)])[None]
-        return self.model.caption(images)[0]
+        return self.model.caption(images, names)[0]
 
 
 _TOOLS: dict[str, VideoCaptioner] = {}
 
 
-def video_captioning(video: np.ndarray | Sequence[np.ndarray], model: str | Path | Captioner = "models/captioner"
-                     ) -> list[str]:
+def video_captioning(video: np.ndarray | Sequence[np.ndarray], model: str | Path | Captioner = "models/captioner",
+                     names: NameSet | None = None) -> list[str]:
     """MultiReAct's ``video_captioning`` tool: the sub-instructions a demonstration video shows.
 
-    ``model``: a trained :class:`Captioner` or its folder (loaded once, then cached).
+    ``model``: a trained :class:`Captioner` or its folder (loaded once, then cached). ``names``: the
+    colour / shape names an object may be given (:func:`name_masks`; None: any the tower knows).
     """
     if isinstance(model, Captioner):
-        return VideoCaptioner(model)(video)
+        return VideoCaptioner(model)(video, names)
     key = str(Path(model).resolve())
     if key not in _TOOLS:
         _TOOLS[key] = VideoCaptioner(Captioner.from_pretrained(model))
-    return _TOOLS[key](video)
+    return _TOOLS[key](video, names)

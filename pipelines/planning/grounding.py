@@ -21,7 +21,10 @@ offline planner does it with :func:`ground`, deterministically:
 3. Every caption is rewritten with the mapping, all at once (a swap stays a swap). A colour the
    mapping does not know is dropped: it names one of the demonstration's objects, which this episode
    may not have ("move the small disk ..." is right; "the small cyan disk" may name nothing).
-   Shapes and places it does not know stay as they are.
+   A pickable shape the mapping does not know, when the demonstration's instruction names exactly
+   one pickable shape, is that shape misnamed ("put the letter V in the brown box" of "pack the
+   cross ...": the demonstration moves the cross), so it becomes that shape's image (``snapped``).
+   Other shapes and places it does not know stay as they are.
 
 Instructions that do not share a template leave the captions unchanged (``aligned`` false).
 
@@ -107,10 +110,11 @@ class Grounding:
     mapping: dict[str, str] = field(default_factory=dict)
     dropped: list[str] = field(default_factory=list)
     reason: str = ""
+    snapped: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return {"aligned": self.aligned, "mapping": dict(self.mapping), "dropped": list(self.dropped),
-                "reason": self.reason}
+                "snapped": list(self.snapped), "reason": self.reason}
 
 
 def _entity_map(demo_instruction: str, instruction: str) -> tuple[dict[tuple[str, str], str] | None, str]:
@@ -159,6 +163,25 @@ def _complete_places(m: dict[tuple[str, str], str], sentences: Sequence[str]) ->
         m[("place", free_from.pop())] = free_to.pop()
 
 
+@lru_cache(maxsize=1)
+def _pickable() -> frozenset[str]:
+    """Display names of the shapes that can be picked (``kind == "dragged"``: blocks, letters, ...)."""
+    from pipelines.sim.shapes import SHAPES
+
+    return frozenset(s.display for s in SHAPES.values() if s.kind == "dragged")
+
+
+def _singular(phrase: str) -> str:
+    return phrase[:-1] if phrase not in _pickable() and phrase.endswith("s") and phrase[:-1] in _pickable() else phrase
+
+
+def _snap_target(m: dict[tuple[str, str], str]) -> str | None:
+    """The image of the one pickable shape the demonstration's instruction names (None: none or several)."""
+    named = {_singular(x): _singular(y) for (kind, x), y in m.items()
+             if kind == "shape" and _singular(x) in _pickable()}
+    return next(iter(named.values())) if len(named) == 1 else None
+
+
 def ground(sub_instructions: Sequence[str], demo_instruction: str | None, instruction: str) -> Grounding:
     """The demonstration's ``sub_instructions`` rewritten for this episode (see the module docstring).
 
@@ -176,7 +199,8 @@ def ground(sub_instructions: Sequence[str], demo_instruction: str | None, instru
         return Grounding(subs, False, reason=why)
     _shared_places(m, subs)
     _complete_places(m, [*subs, str(demo_instruction)])
-    out, dropped = [], []
+    snap = _snap_target(m)
+    out, dropped, snapped = [], [], []
     for s in subs:
         parts = []
         for kind, x in chunks(s):
@@ -184,7 +208,12 @@ def ground(sub_instructions: Sequence[str], demo_instruction: str | None, instru
                 parts.append(m[(kind, x)])
             elif kind == "colour":
                 dropped.append(x)
+            elif kind == "shape" and snap is not None and _singular(x) in _pickable():
+                parts.append(snap if _singular(x) == x else snap + "s")
+                if _singular(x) != snap:
+                    snapped.append(x)
             else:
                 parts.append(x)
         out.append(re.sub(r" ([,.;:!?])", r"\1", " ".join(parts)))
-    return Grounding(out, True, {f"{k}: {x}": y for (k, x), y in m.items()}, sorted(set(dropped)))
+    return Grounding(out, True, {f"{k}: {x}": y for (k, x), y in m.items()}, sorted(set(dropped)),
+                     snapped=sorted(set(snapped)))

@@ -244,3 +244,31 @@ def test_copy_suites_name_the_parts_copied_per_suite():
         copy_parts({"ravens": ["colour"]})
     with pytest.raises(ValueError, match="list of suites"):
         copy_parts("vima")
+
+
+def test_constrained_naming_picks_the_likeliest_allowed_name_and_bans_words():
+    """Lexically constrained decoding: a slot is named by the likeliest class ``names`` allows, the decoder
+    never writes a banned word, and an impossible constraint leaves the caption as it was."""
+    m = _slot_model()
+    b = _slot_batch(m)
+    opt = torch.optim.AdamW([p for p in m.parameters() if p.requires_grad], lr=3e-3)
+    for _ in range(40):
+        loss, _ = m.loss(b)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    m.eval()
+    pv = b["pixel_values"]
+    free = m.decode_slots(pv)[0]
+    texture = free.names[4][0]
+    other = next(t for t in TAGS["texture"] if t and t != texture)
+    constrained = m.decode_slots(pv, names={"texture": [other]})[0]
+    assert constrained.words == free.words and constrained.slots == free.slots   # the words are the decoder's
+    assert all(n[0] == other for n in constrained.names)                        # every slot now says `other`
+    assert m.generate(pv, names={"texture": [other]})[0] == constrained.text()
+    assert m.generate(pv, names={"texture": ["no such colour"]}) == m.generate(pv)  # impossible: unconstrained
+    assert "into" in free.words
+    banned = m.decode_slots(pv, names={"banned_words": ["into", "not a word"]})[0]
+    assert "into" not in banned.words and banned.words[:3] == free.words[:3]
+    unwritable = m.decode_slots(pv, names={"banned_words": ["into"], "needed_words": ["hexagon"]})[0]
+    assert unwritable.words == free.words                         # it could not write the allowed name anyway
