@@ -72,10 +72,31 @@ def load_params(path: str | Path, overrides: Sequence[str] = ()) -> DictConfig:
             if not (isinstance(held, DictConfig) and held.get("name") == value):
                 cfg[key] = OmegaConf.load(group_file)
         else:
-            OmegaConf.update(cfg, key, OmegaConf.create({"v": _yaml_value(value)}).v, force_add=False)
+            add = "++" if key.startswith("++") else "+" if key.startswith("+") else ""
+            key = key[len(add):]
+            exists = OmegaConf.select(cfg, key, default=_MISSING) is not _MISSING
+            if not add and not exists:  # Hydra's rule: a typo must not become a new, silently ignored key
+                raise ValueError(f"override {ov!r}: {params_key_hint(cfg, key)} (to add a new key: +{key}={value})")
+            if add == "+" and exists:
+                raise ValueError(f"override {ov!r}: {key} already exists (to override it: {key}={value})")
+            OmegaConf.update(cfg, key, OmegaConf.create({"v": _yaml_value(value)}).v, force_add=bool(add))
     cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
     validate(cfg)
     return cfg
+
+
+_MISSING = object()
+
+
+def params_key_hint(cfg: DictConfig, key: str) -> str:
+    """``"no key a.b.c"`` plus the keys its deepest existing parent has."""
+    parts = key.split(".")
+    for n in range(len(parts) - 1, -1, -1):
+        parent = OmegaConf.select(cfg, ".".join(parts[:n])) if n else cfg
+        if isinstance(parent, DictConfig):
+            where = ".".join(parts[:n]) or "the top level"
+            return f"no key {key!r}; {where} has {sorted(str(k) for k in parent.keys())}"
+    return f"no key {key!r}"
 
 
 def _yaml_value(text: str) -> Any:

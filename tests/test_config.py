@@ -68,6 +68,13 @@ def test_load_params_applies_overrides(tmp_path: Path):
         load_params(p, ["agent=nope"])
     with pytest.raises(FileNotFoundError, match="does not exist"):
         load_params(tmp_path / "missing.yaml")
+    # Hydra's rules for keys: a typo fails and names the valid keys; + adds a key, ++ adds or overrides
+    with pytest.raises(ValueError, match=r"no key 'eval.episodez'; eval has \[.*'episodes'"):
+        load_params(p, ["eval.episodez=3"])
+    with pytest.raises(ValueError, match="already exists"):
+        load_params(p, ["+eval.episodes=3"])
+    added = load_params(p, ["agent=multireact_cap", "+agent.captioner.names=constrained", "++eval.episodes=4"])
+    assert added.agent.captioner.names == "constrained" and added.eval.episodes == 4 and "+agent" not in added
 
 
 def test_cli_reports_bad_override_with_exit_code_2():
