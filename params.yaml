@@ -261,7 +261,7 @@ demos:
   preset: null
   encoder_threads: null
   mcap_per_task: 1
-  ravens_episodes: 20
+  ravens_episodes: 60
 pretrain_vision:
   scenes_dir: data/scenes
   train_splits:

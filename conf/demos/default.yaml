@@ -22,4 +22,6 @@ gop: 2                    # keyframe interval: small = cheap random access when 
 preset: null              # encoder speed preset (codec-specific; null = the codec's default)
 encoder_threads: null     # threads per camera encoder (null = the codec decides)
 mcap_per_task: 1          # MCAP rollout logs of the first N kept episodes per (task, level); 0 = none
-ravens_episodes: 20       # stage demos_ravens: episodes per ravens task (split seen; dvc.yaml passes it as demos.episodes)
+ravens_episodes: 60       # stage demos_ravens: episodes per ravens task (split seen; dvc.yaml passes it as demos.episodes).
+                          # 60, not 20: 56 training videos per task instead of 16 took the captioner on ravens from
+                          # 16% to 24% per sub-instruction and multireact_cap from 38 to 44 (pyramid 18 -> 53); ~11 min
