@@ -481,6 +481,9 @@ captioner:
     tie_embeddings: true
     slots: true
     change_threshold: 0.1
+    split_moves: true
+    min_split: 2.0
+    relative_positions: true
     tokenizer: words
     max_new_tokens: 80
     frame_deltas: true

@@ -62,6 +62,11 @@ model:                                  # pipelines.models.captioner.CaptionerCo
                                         # rests on: the changed cells with the tower's tags) and a pointer: the decoder
                                         # writes [TEX] / [SHP] + a slot, replaced by that slot's tag words
   change_threshold: 0.1                 # slots: mean abs pixel change (0-1) of a cell at which it counts as changed
+  split_moves: true                     # slots: a move whose source stays occupied (a disk lifted off a stack) is cut
+                                        # into source and destination cells (split_move), not pooled as one blob
+  min_split: 2.0                        # split_moves: tower cells between the two groups at which it is a move
+  relative_positions: true              # slots: also embed each slot's place relative to the span of the video's moves
+                                        # (the stand moves more than a peg's width: absolute cells cannot name the peg)
   tokenizer: words                      # words (case-preserving word level, trained on the training captions) | path / hub id
   max_new_tokens: 80                    # generation limit
   frame_deltas: true                    # join each frame's tower features with their change since the previous frame

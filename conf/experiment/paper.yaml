@@ -45,6 +45,8 @@ captioner:
     tokenizer: microsoft/git-base-vatex
     frames: 6
     slots: false                     # slots read our tower's tags; GIT's CLIP encoder has none
+    split_moves: false               # (both read the slots)
+    relative_positions: false
   train: {max_steps: 0}              # no base phase: the checkpoint is frozen
   lora:
     train_modules: [visual_projection, img_temporal_embedding]   # GIT's own image side (no tower projector)

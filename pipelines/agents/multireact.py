@@ -177,12 +177,12 @@ class MultiReActAgent:
 
         if not getattr(self.captioner, "reads_video", True):
             ctx.captions = self.captioner(None, env)
-            return " ".join(f"{k + 1}. {c}." for k, c in enumerate(ctx.captions)) or "no sub-instructions", 0.0
+            return _numbered(ctx.captions), 0.0
         t = time.perf_counter()
         demo = self.demo.demonstration(env)
         sim = time.perf_counter() - t
         raw = self.captioner(demo.frames, env, demonstration=demo)
-        shown = " ".join(f"{k + 1}. {c}." for k, c in enumerate(raw)) or "no sub-instructions"
+        shown = _numbered(raw)
         if not self.ground:
             ctx.captions = list(raw)
             return shown, sim
@@ -190,7 +190,7 @@ class MultiReActAgent:
         ctx.captions = g.sub_instructions
         if not g.aligned:
             return f'the demonstration ("{demo.instruction}") shows: {shown} Not grounded: {g.reason}.', sim
-        mine = " ".join(f"{k + 1}. {c}." for k, c in enumerate(g.sub_instructions)) or "no sub-instructions"
+        mine = _numbered(g.sub_instructions)
         return f'the demonstration ("{demo.instruction}") shows: {shown} In this episode: {mine}', sim
 
     def _note_start(self, env: Any, ctx, sub_instruction: Any) -> None:
@@ -216,3 +216,8 @@ class MultiReActAgent:
         else:
             r = float(self.reward(env, k - 1, caps))
         return f"sub-instruction {k} {'holds' if r > 0 else 'does not hold'}", r
+
+
+def _numbered(captions: list[str]) -> str:
+    """Sub-instructions as the observation shows them: "1. put ... 2. move ..." ("no sub-instructions" if none)."""
+    return " ".join(f"{k + 1}. {c}." for k, c in enumerate(captions)) or "no sub-instructions"

@@ -189,14 +189,14 @@ class LearnedCaptioner:
         instruction packs the letter E)."""
         if self.names == "free":
             return None
-        from pipelines.planning.grounding import chunks
+        from pipelines.planning.grounding import chunks, pickable_shapes, singular
         from pipelines.sim.shapes import SHAPES
         from pipelines.sim.textures import get_texture
 
         colours = sorted({get_texture(t).display for lv in env.suite.levels.values() for t in lv.textures})
-        dragged = {s.display for s in SHAPES.values() if s.kind == "dragged"}
-        said = {p for kind, p in chunks(demonstration.instruction if demonstration else "") if kind == "shape"}
-        said = {p if p in dragged or not p.endswith("s") else p[:-1] for p in said} & dragged
+        dragged = pickable_shapes()
+        said = {singular(p) for kind, p in chunks(demonstration.instruction if demonstration else "")
+                if kind == "shape"} & dragged
         if not said:
             return {"texture": colours, "shape": None, "banned_words": [], "needed_words": []}
         allowed_words = {w for p in said for w in p.split()}

@@ -76,6 +76,7 @@ import json
 import math
 import re
 from collections import Counter
+from contextlib import contextmanager
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -325,6 +326,9 @@ class CaptionerConfig:
     tie_embeddings: bool = True                # GIT's output layer shares the word embeddings (tags are copyable)
     slots: bool = False                        # object slots per key frame (moved / base) + a pointer that copies names
     change_threshold: float = 0.1              # slots: mean abs pixel change (0-1) at which a cell counts as changed
+    split_moves: bool = False                  # slots only: tell a move off an occupied place from a rotation
+    min_split: float = 2.0                     # split_moves: cells between the two groups at which it is a move
+    relative_positions: bool = False           # slots only: also embed each slot's place relative to the video's span
 
     def __post_init__(self) -> None:
         self.image_size = tuple(int(v) for v in self.image_size)  # type: ignore[assignment]
@@ -341,6 +345,8 @@ class CaptionerConfig:
             raise ValueError("captioner.slots need the tower (git_source config), select_cells > 0 and frame_deltas")
         if self.change_threshold <= 0:
             raise ValueError(f"captioner.change_threshold must be > 0, got {self.change_threshold}")
+        if self.min_split <= 0:
+            raise ValueError(f"captioner.min_split must be > 0 cells, got {self.min_split}")
         bad = sorted(set(self.keyframes) - {"rest_threshold", "min_rest", "motion_threshold", "min_gap", "stride"})
         if bad:
             raise ValueError(f"captioner.keyframes: unknown options {bad}")
@@ -411,9 +417,60 @@ def pixel_signature(images: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor
     return F.pixel_unshuffle(x, PIXEL_BLOCKS)
 
 
+def split_move(w: torch.Tensor, grid: tuple[int, int], col_a: torch.Tensor, col_b: torch.Tensor, iters: int = 8
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Split the changed cells of a pick-and-place into where the object left and where it arrived.
+
+    ``w`` (B, N) how much each cell of the (gh, gw) ``grid`` changed, ``col_a`` / ``col_b`` (B, N, 3) the
+    cells' mean colour before and after. The changed cells are cut in two along their main axis (1-D
+    two-means on the projection), and the group whose colour *before* matches the other group's colour
+    *after* is the source: the object left it and now shows at the other. (Where the source is not
+    empty afterwards - a disk lifted off a stack, a block off a fixture - the tower's foreground cannot
+    tell the two places apart: both are occupied before and after.) A move between two places that look
+    alike when empty (a lone disk from one bare peg to another) is a tie, decided arbitrarily.
+    Returns (source weights (B, N), destination weights (B, N), the distance between the two groups'
+    centroids in cells (B,)); a rotation in place gives two halves of one blob, a small distance.
+
+    >>> w = torch.zeros(1, 8); w[0, [1, 6]] = 1.0
+    >>> ca, cb = torch.zeros(1, 8, 3), torch.zeros(1, 8, 3)
+    >>> ca[0, 1, 0], cb[0, 6, 0], cb[0, 1, 1] = 1.0, 1.0, 1.0  # red at cell 1 before, at 6 after; green under it
+    >>> src, dst, sep = split_move(w, (1, 8), ca, cb)
+    >>> src[0].nonzero().tolist(), dst[0].nonzero().tolist(), round(float(sep[0]), 1)
+    ([[1]], [[6]], 5.0)
+    """
+    gh, gw = grid
+    rows = torch.arange(gh, device=w.device).repeat_interleave(gw).float()
+    cols = torch.arange(gw, device=w.device).repeat(gh).float()
+    pos = torch.stack([rows, cols], -1)                                     # (N, 2) in cells
+    total = w.sum(-1, keepdim=True).clamp_min(1e-6)
+    mean = (w[..., None] * pos).sum(1) / total                               # (B, 2)
+    d = pos[None] - mean[:, None]                                            # (B, N, 2)
+    cov = torch.einsum("bn,bni,bnj->bij", w, d, d) / total[..., None]
+    cov = cov + 1e-6 * torch.eye(2, device=w.device)
+    axis = torch.linalg.eigh(cov).eigenvectors[..., -1]                      # (B, 2) main axis
+    proj = (d * axis[:, None]).sum(-1)                                       # (B, N)
+    cut = torch.zeros(w.shape[0], device=w.device)
+    for _ in range(iters):
+        lo = (proj < cut[:, None]).float() * w
+        hi = w - lo
+        c_lo = (lo * proj).sum(-1) / lo.sum(-1).clamp_min(1e-6)
+        c_hi = (hi * proj).sum(-1) / hi.sum(-1).clamp_min(1e-6)
+        cut = (c_lo + c_hi) / 2
+
+    def wmean(wt, f):
+        return (wt[..., None] * f).sum(1) / wt.sum(-1, keepdim=True).clamp_min(1e-6)
+
+    old_lo, new_lo, old_hi, new_hi = wmean(lo, col_a), wmean(lo, col_b), wmean(hi, col_a), wmean(hi, col_b)
+    lo_left = (old_lo - new_hi).abs().sum(-1) < (old_hi - new_lo).abs().sum(-1)  # lo's old colour arrived at hi
+    src = torch.where(lo_left[:, None], lo, hi)
+    dst = torch.where(lo_left[:, None], hi, lo)
+    sep = (wmean(lo, pos) - wmean(hi, pos)).norm(dim=-1)
+    return src, dst, sep
+
+
 @torch.no_grad()
-def slot_evidence(tower: nn.Module, x: torch.Tensor, tag_heads: Sequence[str], threshold: float
-                  ) -> dict[str, torch.Tensor]:
+def slot_evidence(tower: nn.Module, x: torch.Tensor, tag_heads: Sequence[str], threshold: float,
+                  split: bool = False, min_split: float = 2.0) -> dict[str, torch.Tensor]:
     """Where and what changed between the previous key frame (a) and this one (b), per slot role.
 
     ``x`` (B, 2 dim + 13, gh, gw): the frame's tower features, their change since frame a, the cells'
@@ -427,10 +484,20 @@ def slot_evidence(tower: nn.Module, x: torch.Tensor, tag_heads: Sequence[str], t
     - *base*: what the changed cells showed in a where something is in b - what the object now covers
       (the bowl it was put into; the object itself for a rotation; nothing for a move to free table).
 
+    With ``split``, a move whose source is occupied afterwards too (no cell left empty: a disk lifted
+    off a stack) is told from a rotation in place by :func:`split_move`: when its two groups of changed
+    cells lie ``min_split`` cells apart or more, *moved* is the source group in a and the destination
+    group in b, and *base* only the destination's cells (without it both places pool into b and the
+    centroid falls between them: where the object went is lost). With ``split`` the moved slot's
+    centroid in b is also where the object is now (the changed cells occupied in b) when its source
+    is left empty: its tags still pool the source alone.
+
     Returns (slots = 2 roles): ``probs`` {head: (B, 2, classes)} weighted mean of the tower's class
     probabilities (background removed, renormalised; zero when nothing changed), ``mass`` (B, 2)
     changed cells per role, ``features`` (B, 2, 2 dim + 12): mean features in a and b, mean colour in
-    a and b, weighted centroids (row, col in [0, 1]) in a and b, log(1 + mass) in a and b.
+    a and b, weighted centroids (row, col in [0, 1]) in a and b, log(1 + mass) in a and b;
+    ``points`` (B, 2, 2, 2) those centroids (role, a / b, row / col in [0, 1]) and ``point_mass``
+    (B, 2, 2) the weight behind each.
     """
     dim = tower.dim
     _, _, gh, gw = x.shape
@@ -448,6 +515,14 @@ def slot_evidence(tower: nn.Module, x: torch.Tensor, tag_heads: Sequence[str], t
     in_place = (source.sum(-1, keepdim=True) < 1.0).float()                 # nothing left behind: use b
     moved_a, moved_b = source * (1 - in_place), w * fg_b * in_place
     base = w * fg_a * fg_b
+    dest = w * fg_b                  # where the object is now (the changed cells occupied in b)
+    if split:  # a move off an occupied place: source group in a, destination group in b
+        src, dst, sep = split_move(w, (gh, gw), col_a, col_b)
+        apart = in_place * (sep[:, None] >= min_split).float()
+        moved_a = moved_a * (1 - apart) + src * fg_a * apart
+        moved_b = moved_b * (1 - apart) + dst * fg_b * apart
+        base = base * (1 - apart) + base * (dst > 0).float() * apart
+        dest = dest * (1 - apart) + dst * fg_b * apart
     rows = torch.arange(gh, device=x.device).repeat_interleave(gw).float() / max(gh - 1, 1)
     cols = torch.arange(gw, device=x.device).repeat(gh).float() / max(gw - 1, 1)
     pa = {h: dense[h](fa).softmax(-1) for h in tag_heads}
@@ -457,10 +532,13 @@ def slot_evidence(tower: nn.Module, x: torch.Tensor, tag_heads: Sequence[str], t
         return (weight[..., None] * f).sum(1) / weight.sum(-1, keepdim=True).clamp_min(1e-6)
 
     feats, masses, probs = [], [], {h: [] for h in tag_heads}
-    for w_a, w_b in ((moved_a, moved_b), (base, base)):
+    points, point_mass = [], []
+    for w_a, w_b, w_at in ((moved_a, moved_b, dest if split else moved_b), (base, base, base)):
         m_a, m_b = w_a.sum(-1, keepdim=True), w_b.sum(-1, keepdim=True)
         rc = [torch.stack([(wt * rows).sum(-1), (wt * cols).sum(-1)], -1) / wt.sum(-1, keepdim=True).clamp_min(1e-6)
-              for wt in (w_a, w_b)]
+              for wt in (w_a, w_at)]
+        points.append(torch.stack(rc, 1))
+        point_mass.append(torch.cat([m_a, w_at.sum(-1, keepdim=True)], -1))
         feats.append(torch.cat([wmean(w_a, fa), wmean(w_b, fb), wmean(w_a, col_a), wmean(w_b, col_b), *rc,
                                 torch.log1p(m_a), torch.log1p(m_b)], -1))
         if w_a is base:   # the base as it was before the object covered it
@@ -476,7 +554,50 @@ def slot_evidence(tower: nn.Module, x: torch.Tensor, tag_heads: Sequence[str], t
         p = torch.stack(probs[h], 1)
         p[..., 0] = 0.0
         out_probs[h] = p / p.sum(-1, keepdim=True).clamp_min(1e-6)
-    return {"probs": out_probs, "mass": torch.stack(masses, 1), "features": torch.stack(feats, 1)}
+    return {"probs": out_probs, "mass": torch.stack(masses, 1), "features": torch.stack(feats, 1),
+            "points": torch.stack(points, 1), "point_mass": torch.stack(point_mass, 1)}
+
+#: relative slot positions: buckets of RELATIVE_STEP half-widths over [-RELATIVE_MAX, RELATIVE_MAX]
+RELATIVE_STEP, RELATIVE_MAX = 0.25, 1.5
+RELATIVE_BUCKETS = int(round(2 * RELATIVE_MAX / RELATIVE_STEP)) + 1
+
+
+def video_span(points: torch.Tensor, valid: torch.Tensor, grid: tuple[int, int], min_half: float = 1.0
+               ) -> torch.Tensor:
+    """(B, 3): centre (row, col) and half-width in cells of the box around a video's ``points`` (B, P, 2) in
+    [0, 1] of a (gh, gw) ``grid``, those with ``valid`` (B, P) only; one half-width for both axes (the
+    larger, at least ``min_half``), so a row of pegs keeps its rows near zero. No valid point: (0, 0, 1).
+
+    >>> video_span(torch.tensor([[[0.5, 0.0], [0.5, 1.0], [0.0, 0.0]]]), torch.tensor([[True, True, False]]),
+    ...            (3, 9)).tolist()
+    [[1.0, 4.0, 4.0]]
+    """
+    scale = torch.tensor([max(grid[0] - 1, 1), max(grid[1] - 1, 1)], dtype=points.dtype, device=points.device)
+    p = points * scale
+    big = torch.finfo(p.dtype).max
+    lo = p.masked_fill(~valid[..., None], big).amin(1)
+    hi = p.masked_fill(~valid[..., None], -big).amax(1)
+    has = valid.any(1, keepdim=True)
+    centre = torch.where(has, (lo + hi) / 2, torch.zeros_like(lo))
+    half = torch.where(has[:, 0], ((hi - lo) / 2).amax(-1), torch.zeros_like(lo[:, 0])).clamp_min(min_half)
+    return torch.cat([centre, half[:, None]], -1)
+
+
+def relative_buckets(points: torch.Tensor, span: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
+    """Bucket index (long, same shape) of each (row, col) in ``points`` (B, ..., 2) in [0, 1], relative to the
+    video's ``span`` (B, 3) (:func:`video_span`): (point - centre) / half-width, in RELATIVE_STEP steps,
+    clipped to +-RELATIVE_MAX. Three pegs visited left to right fall in the buckets of -1, 0 and +1.
+
+    >>> span = torch.tensor([[1.0, 4.0, 4.0]])
+    >>> relative_buckets(torch.tensor([[[0.5, 0.0], [0.5, 0.5], [0.5, 1.0]]]), span, (3, 9))[0, :, 1].tolist()
+    [2, 6, 10]
+    """
+    scale = torch.tensor([max(grid[0] - 1, 1), max(grid[1] - 1, 1)], dtype=points.dtype, device=points.device)
+    shape = (span.shape[0],) + (1,) * (points.dim() - 2)
+    rel = (points * scale - span[:, :2].reshape(*shape, 2)) / span[:, 2].reshape(*shape, 1)
+    idx = ((rel.clamp(-RELATIVE_MAX, RELATIVE_MAX) + RELATIVE_MAX) / RELATIVE_STEP).round().long()
+    return idx.clamp(0, RELATIVE_BUCKETS - 1)
+
 
 class TowerFrameEncoder(nn.Module):
     """Stands in for GIT's image encoder: frozen tower cells -> image tokens, in one of two ways.
@@ -497,11 +618,16 @@ class TowerFrameEncoder(nn.Module):
 
     def __init__(self, tower: nn.Module, cell_dim: int, merge: tuple[int, int], deltas: bool = False,
                  select: int = 0, pool: int = 1, tag_heads: Sequence[str] = (), slots: bool = False,
-                 change_threshold: float = 0.1):
+                 change_threshold: float = 0.1, split_moves: bool = False, min_split: float = 2.0,
+                 relative_positions: bool = False):
         super().__init__()
         self.tower = tower
         self.deltas = deltas
         self.slots, self.change_threshold = bool(slots), float(change_threshold)
+        self.split_moves, self.min_split = bool(split_moves) and self.slots, float(min_split)
+        self.relative_positions = bool(relative_positions) and self.slots
+        self.span: torch.Tensor | None = None  # (B, 3): the videos' slot span (video_span), set by reading()
+        self.evidence: dict[tuple, dict[str, torch.Tensor]] | None = None  # per frame tensor, set by reading()
         self.select, self.pool = int(select), int(pool)
         dense = getattr(tower, "dense", {})
         missing = [h for h in tag_heads if h not in dense]
@@ -532,6 +658,9 @@ class TowerFrameEncoder(nn.Module):
         if self.slots:  # where the slot's object was (a) and is (b): row / column embeddings of the pooled grid
             self.reduce_slot_pos = nn.ParameterDict({k: nn.Parameter(torch.randn(n, cell_dim) * 0.02) for k, n in
                                                      (("row_a", ph), ("col_a", pw), ("row_b", ph), ("col_b", pw))})
+        if self.relative_positions:  # where the slot was / is relative to the video's span (buckets of RELATIVE_STEP)
+            self.reduce_slot_rel = nn.ParameterDict({k: nn.Parameter(torch.randn(RELATIVE_BUCKETS, cell_dim) * 0.02)
+                                                     for k in ("row_a", "col_a", "row_b", "col_b")})
         for p in self.tower.parameters():
             p.requires_grad_(False)
 
@@ -556,8 +685,39 @@ class TowerFrameEncoder(nn.Module):
         return torch.cat([f, pixel_signature(images, self.grid)], 1) if self.slots else f
 
     def slot_evidence(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
-        """:func:`slot_evidence` of one frame's input (B, 2 dim + 25, gh, gw)."""
-        return slot_evidence(self.tower, x, self.tag_heads, self.change_threshold)
+        """:func:`slot_evidence` of one frame's input (B, 2 dim + 25, gh, gw) (from :attr:`evidence` when the
+        captioner computed it for this very frame tensor: it depends on the frozen tower alone)."""
+        cached = (self.evidence or {}).get((x.data_ptr(), tuple(x.shape), tuple(x.stride())))
+        if cached is not None:
+            return cached
+        return slot_evidence(self.tower, x, self.tag_heads, self.change_threshold, self.split_moves, self.min_split)
+
+    def video_evidence(self, pixel_values: torch.Tensor) -> list[dict[str, torch.Tensor]]:
+        """:meth:`slot_evidence` of every frame of a video batch (B, K, C, gh, gw)."""
+        return [self.slot_evidence(pixel_values[:, k]) for k in range(pixel_values.shape[1])]
+
+    @contextmanager
+    def reading(self, pixel_values: torch.Tensor, evidence: list[dict[str, torch.Tensor]]):
+        """While GIT encodes ``pixel_values`` frame by frame: each frame's slot evidence computed once
+        (``evidence``, :meth:`video_evidence`) and, with ``relative_positions``, the videos' span."""
+        self.evidence = {(pixel_values[:, k].data_ptr(), tuple(pixel_values[:, k].shape),
+                          tuple(pixel_values[:, k].stride())): e for k, e in enumerate(evidence)}
+        self.span = self.video_span(evidence) if self.relative_positions else None
+        try:
+            yield
+        finally:
+            self.evidence, self.span = None, None
+
+    def video_span(self, evidence: list[dict[str, torch.Tensor]]) -> torch.Tensor:
+        """(B, 3) per video, from its frames' :meth:`slot_evidence`: the centre (row, col) and half-width, in
+        cells, of the places its objects were put (the moved slot's destination in every frame but the first;
+        :func:`video_span`): the pegs a tower of hanoi visits, the pyramid's bottom row."""
+        evs = evidence[1:]
+        if not evs:
+            return torch.zeros(evidence[0]["mass"].shape[0], 3, device=evidence[0]["mass"].device)
+        pts = torch.stack([e["points"][:, 0, 1] for e in evs], 1)              # (B, K - 1, 2) where each went
+        ok = torch.stack([e["point_mass"][:, 0, 1] for e in evs], 1) > 0.5       # (B, K - 1)
+        return video_span(pts, ok, self.grid)
 
     def objectness(self, cells: torch.Tensor) -> torch.Tensor:
         """(B, N) score of each cell showing an object (see :func:`objectness`)."""
@@ -598,6 +758,14 @@ class TowerFrameEncoder(nn.Module):
                     ri = (rc[..., 0] * (len(pos[r]) - 1)).round().long().clamp(0, len(pos[r]) - 1)
                     ci = (rc[..., 1] * (len(pos[c]) - 1)).round().long().clamp(0, len(pos[c]) - 1)
                     st = st + pos[r][ri] + pos[c][ci]
+                if self.relative_positions:
+                    if self.span is None or self.span.shape[0] != b:
+                        raise RuntimeError("TowerFrameEncoder: relative_positions need the videos' span "
+                                           "(encode inside TowerFrameEncoder.reading)")
+                    rel = relative_buckets(ev["points"], self.span, self.grid)     # (B, 2 roles, 2 (a, b), 2)
+                    q = self.reduce_slot_rel
+                    for k, (r, c) in enumerate((("row_a", "col_a"), ("row_b", "col_b"))):
+                        st = st + q[r][rel[:, :, k, 0]] + q[c][rel[:, :, k, 1]]
                 sp = [ev["probs"][h] for h in self.tag_heads]
                 for h, inverse in (self.renaming or {}).items():
                     k = self.tag_heads.index(h)
@@ -808,7 +976,9 @@ class Captioner(nn.Module):
         if c.git_source == "config":
             encoder = TowerFrameEncoder(tower if tower is not None else _build_tower(c, root), c.cell_dim, c.merge,
                                         c.frame_deltas, c.select_cells, c.pool, tag_heads=list(c.tags),
-                                        slots=c.slots, change_threshold=c.change_threshold)
+                                        slots=c.slots, change_threshold=c.change_threshold,
+                                        split_moves=c.split_moves, min_split=c.min_split,
+                                        relative_positions=c.relative_positions)
             if git is None:
                 vocab = len(tokenizer)
                 gc = GitConfig(vocab_size=vocab, pad_token_id=tokenizer.pad_token_id,
@@ -931,12 +1101,13 @@ class Captioner(nn.Module):
         words = sorted({w for w in (names or {}).get("banned_words") or () if w in vocab})
         return torch.tensor([vocab[w] for w in words], dtype=torch.long)
 
-    def slot_table(self, pixel_values: torch.Tensor, names: NameSet | None = None) -> dict[str, torch.Tensor]:
+    def slot_table(self, pixel_values: torch.Tensor, names: NameSet | None = None,
+                   evidence: list[dict[str, torch.Tensor]] | None = None) -> dict[str, torch.Tensor]:
         """Per video the 2 K slots (frame k's moved object, its base: index 2 k + role): ``mass`` (B, 2K),
         ``valid`` (B, 2K) (something changed there), ``texture`` / ``shape`` (B, 2K) argmax class, over
-        the classes ``names`` allows (every class when None)."""
-        enc = self.frame_encoder
-        ev = [enc.slot_evidence(pixel_values[:, k]) for k in range(pixel_values.shape[1])]
+        the classes ``names`` allows (every class when None); ``evidence``: the frames' slot evidence
+        when already computed."""
+        ev = evidence if evidence is not None else self.frame_encoder.video_evidence(pixel_values)
         mass = torch.stack([e["mass"] for e in ev], 1).flatten(1)
         out = {"mass": mass, "valid": mass > 0.5}
         masks = self.name_masks(names)
@@ -945,11 +1116,16 @@ class Captioner(nn.Module):
             out[h] = probs.masked_fill(~masks[h].to(probs.device), -1.0).argmax(-1)
         return out
 
-    def _slot_forward(self, input_ids, attention_mask, pixel_values):
-        """GIT's last hidden states split: (text hidden (B, T, H), slot hidden (B, 2K, H))."""
+    def _slot_forward(self, input_ids, attention_mask, pixel_values, evidence=None):
+        """GIT's last hidden states split: (text hidden (B, T, H), slot hidden (B, 2K, H)); ``evidence``: the
+        frames' slot evidence (:meth:`TowerFrameEncoder.video_evidence`, computed when None)."""
         k = pixel_values.shape[1]
-        hidden = self.base.git(input_ids=input_ids, attention_mask=attention_mask,
-                               pixel_values=pixel_values).last_hidden_state
+        enc = self.frame_encoder
+        if evidence is None:
+            evidence = enc.video_evidence(pixel_values)
+        with enc.reading(pixel_values, evidence):
+            hidden = self.base.git(input_ids=input_ids, attention_mask=attention_mask,
+                                   pixel_values=pixel_values).last_hidden_state
         n_img = self.tokens_per_frame * k
         img = hidden[:, :n_img].reshape(hidden.shape[0], k, self.tokens_per_frame, -1)
         return hidden[:, n_img:], img[:, :, -len(SLOT_ROLES):].flatten(1, 2)
@@ -970,14 +1146,15 @@ class Captioner(nn.Module):
             enc.renaming = batch["renaming"]
         try:
             if self.config.slots:
+                evidence = enc.video_evidence(batch["pixel_values"])
                 h_text, h_slots = self._slot_forward(batch["input_ids"], batch["attention_mask"],
-                                                     batch["pixel_values"])
+                                                     batch["pixel_values"], evidence)
                 logits = self.base.output(h_text[:, :-1])
                 lm = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), labels[:, 1:].reshape(-1),
                                      ignore_index=-100)
                 plabels = batch["pointer_labels"][:, 1:]
                 if (plabels >= 0).any():
-                    valid = self.slot_table(batch["pixel_values"])["valid"]
+                    valid = self.slot_table(batch["pixel_values"], evidence=evidence)["valid"]
                     pl = self._pointer_logits(h_text[:, :-1], h_slots, valid)
                     ptr = F.cross_entropy(pl.reshape(-1, pl.shape[-1]), plabels.reshape(-1), ignore_index=-100)
                 else:
@@ -1004,14 +1181,15 @@ class Captioner(nn.Module):
         was_training = self.training
         self.eval()
         self._set_frames(k)
-        table = self.slot_table(pixel_values, names)
+        evidence = self.frame_encoder.video_evidence(pixel_values)   # once: every step reads the same frames
+        table = self.slot_table(pixel_values, names, evidence)
         banned = self.banned_ids(names)
         ids = torch.full((b, 1), _bos(tok), dtype=torch.long, device=pixel_values.device)
         done = torch.zeros(b, dtype=torch.bool)
         pointers = torch.full((b, 0), -1, dtype=torch.long)
         ptr_ids = torch.tensor(self.pointer_ids)
         for _ in range(max_new_tokens or self.config.max_new_tokens):
-            h_text, h_slots = self._slot_forward(ids, torch.ones_like(ids), pixel_values)
+            h_text, h_slots = self._slot_forward(ids, torch.ones_like(ids), pixel_values, evidence)
             logits = self.base.output(h_text[:, -1])
             if banned.numel():
                 logits[:, banned] = -math.inf

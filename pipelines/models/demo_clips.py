@@ -638,12 +638,19 @@ def subgoal_names(ep: DemoEpisode, sub: dict[str, Any], known: dict[str, dict[st
 def slot_caption_targets(ep: DemoEpisode, subgoals: Sequence[int], frames: Sequence[int],
                          known: dict[str, dict[str, str]]) -> tuple[list[str], list[int]]:
     """Delexicalised sub-instructions of ``subgoals`` of ``ep`` read from ``frames`` (the selected key
-    frames) and the slot of each pointer word (slot 2 t + role of key-frame transition t)."""
+    frames) and the slot of each pointer word (slot 2 t + role of key-frame transition t).
+
+    A name the sentence gives beyond its moved object and base points at the moved slot of the latest
+    earlier transition that moved that object ("put the brown block on the red and cyan blocks": red and
+    cyan were put down before, each alone in its own moved slot), so it is copied as well, not guessed."""
     subs = [ep.sub_instructions[i] for i in subgoals]
     ts = subgoal_transitions(frames, [int(s["end"]) - 1 for s in subs])
+    names = [subgoal_names(ep, s, known) for s in subs]
     texts, ptrs = [], []
-    for s, t in zip(subs, ts, strict=True):
-        text, p = delexicalize(s["text"], subgoal_names(ep, s, known), [2 * t, 2 * t + 1])
+    for i, (s, t) in enumerate(zip(subs, ts, strict=True)):
+        earlier = [(names[j][0], 2 * ts[j]) for j in range(i - 1, -1, -1) if names[j][0] is not None and ts[j] != t]
+        text, p = delexicalize(s["text"], [*names[i], *(n for n, _ in earlier)],
+                               [2 * t, 2 * t + 1, *(slot for _, slot in earlier)])
         texts.append(text)
         ptrs += p
     return texts, ptrs

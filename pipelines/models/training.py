@@ -459,6 +459,20 @@ class Trainer:
             return []
         return sorted(p for p in self.checkpoint_dir.glob("step_*") if (p / STATE_FILE).exists())
 
+    def own_checkpoints(self) -> list[Path]:
+        """This run's complete checkpoints (its fingerprint), oldest first. Only these are pruned: another
+        config's checkpoints, newer-numbered, used to survive the pruning instead of this run's own, so a
+        killed run had nothing to resume from."""
+        own = []
+        for p in self.checkpoints():
+            try:
+                fp = json.loads((p / STATE_FILE).read_text()).get("fingerprint", "")
+            except (OSError, json.JSONDecodeError):
+                continue
+            if fp == self.fingerprint:
+                own.append(p)
+        return own
+
     def save_checkpoint(self) -> Path | None:
         """Write a checkpoint of the current step (main process writes the shared files)."""
         if self.checkpoint_dir is None:
@@ -489,7 +503,7 @@ class Trainer:
             (tmp / STATE_FILE).write_text(json.dumps(state) + "\n")
             shutil.rmtree(final, ignore_errors=True)
             os.replace(tmp, final)
-            for old in self.checkpoints()[:-max(1, self.config.keep_checkpoints)]:
+            for old in self.own_checkpoints()[:-max(1, self.config.keep_checkpoints)]:
                 shutil.rmtree(old, ignore_errors=True)
         if self.accelerator:
             self.accelerator.wait_for_everyone()

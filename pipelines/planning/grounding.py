@@ -45,7 +45,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 
-__all__ = ["PLACE_WORDS", "Grounding", "chunks", "ground"]
+__all__ = ["PLACE_WORDS", "Grounding", "chunks", "ground", "pickable_shapes", "singular"]
 
 #: words that name a place on the table or in a structure ("bottom left corner", "the left peg")
 PLACE_WORDS = frozenset({"left", "right", "middle", "center", "centre", "top", "bottom", "upper", "lower",
@@ -164,21 +164,31 @@ def _complete_places(m: dict[tuple[str, str], str], sentences: Sequence[str]) ->
 
 
 @lru_cache(maxsize=1)
-def _pickable() -> frozenset[str]:
-    """Display names of the shapes that can be picked (``kind == "dragged"``: blocks, letters, ...)."""
+def pickable_shapes() -> frozenset[str]:
+    """Display names of the shapes that can be picked (``kind == "dragged"``: blocks, letters, ...).
+
+    >>> "block" in pickable_shapes(), "bowl" in pickable_shapes()
+    (True, False)
+    """
     from pipelines.sim.shapes import SHAPES
 
     return frozenset(s.display for s in SHAPES.values() if s.kind == "dragged")
 
 
-def _singular(phrase: str) -> str:
-    return phrase[:-1] if phrase not in _pickable() and phrase.endswith("s") and phrase[:-1] in _pickable() else phrase
+def singular(phrase: str) -> str:
+    """A pickable shape's plural as its name ("blocks" -> "block"); any other phrase as it is.
+
+    >>> singular("blocks"), singular("bowls"), singular("cross")
+    ('block', 'bowls', 'cross')
+    """
+    pick = pickable_shapes()
+    return phrase[:-1] if phrase not in pick and phrase.endswith("s") and phrase[:-1] in pick else phrase
 
 
 def _snap_target(m: dict[tuple[str, str], str]) -> str | None:
     """The image of the one pickable shape the demonstration's instruction names (None: none or several)."""
-    named = {_singular(x): _singular(y) for (kind, x), y in m.items()
-             if kind == "shape" and _singular(x) in _pickable()}
+    named = {singular(x): singular(y) for (kind, x), y in m.items()
+             if kind == "shape" and singular(x) in pickable_shapes()}
     return next(iter(named.values())) if len(named) == 1 else None
 
 
@@ -208,9 +218,9 @@ def ground(sub_instructions: Sequence[str], demo_instruction: str | None, instru
                 parts.append(m[(kind, x)])
             elif kind == "colour":
                 dropped.append(x)
-            elif kind == "shape" and snap is not None and _singular(x) in _pickable():
-                parts.append(snap if _singular(x) == x else snap + "s")
-                if _singular(x) != snap:
+            elif kind == "shape" and snap is not None and singular(x) in pickable_shapes():
+                parts.append(snap if singular(x) == x else snap + "s")
+                if singular(x) != snap:
                     snapped.append(x)
             else:
                 parts.append(x)

@@ -20,8 +20,11 @@ from pipelines.models.captioner import (
     build_word_tokenizer,
     format_caption,
     pixel_signature,
+    relative_buckets,
     slot_evidence,
+    split_move,
     trainable_names,
+    video_span,
 )
 from pipelines.models.demo_clips import (
     DemoEpisode,
@@ -106,6 +109,114 @@ def test_slot_evidence_names_the_object_that_left_and_what_it_now_covers():
     assert ev["mass"].abs().max() < 1e-6 and ev["probs"]["texture"].abs().max() < 1e-6
 
 
+def _coloured_input(fa: torch.Tensor, fb: torch.Tensor, ca: dict, cb: dict, changed: list[tuple[int, int]]
+                    ) -> torch.Tensor:
+    """As _frame_input, with each cell's colour (RGB, 0-1) before (``ca``) and after (``cb``) in its pixel
+    signature (channels: 4 sub-blocks of R, then of G, then of B)."""
+    x = _frame_input(fa, fb, changed)
+    gh, gw = OneHotTower.grid
+    sig_a, sig_b = torch.zeros(12, gh, gw), torch.zeros(12, gh, gw)
+    for sig, cols in ((sig_a, ca), (sig_b, cb)):
+        for (r, c), rgb in cols.items():
+            for k in range(3):
+                sig[4 * k:4 * k + 4, r, c] = rgb[k]
+    d = 2 * 5 + 1
+    x[0, d:d + 12], x[0, d + 12:d + 24] = sig_b, sig_b - sig_a
+    return x
+
+
+def test_split_move_tells_where_an_object_left_from_where_it_went_when_both_stay_occupied():
+    """A disk lifted off a stack onto a bare peg: both places are foreground before and after, so without
+    the split the moved slot pools both into one centroid between them; with it the moved slot is the disk
+    where it was (a) and where it is (b), named by the disk's tags, and the base is the peg it now covers."""
+    tower = OneHotTower()
+    gh, gw = tower.grid
+    red, blue, wood = (1.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.6, 0.4, 0.2)
+    a = torch.zeros(5, gh, gw)
+    a[:, 1, 1] = _cell(1, 1)                                  # the red disk on top of the stack
+    a[:, 1, 4] = _cell(2, 2)                                  # the bare peg (a fixture: foreground)
+    b = a.clone()
+    b[:, 1, 1] = _cell(2, 1)                                  # the disk below shows now
+    b[:, 1, 4] = _cell(1, 1)                                  # the red disk on the other peg
+    x = _coloured_input(a, b, {(1, 1): red, (1, 4): wood}, {(1, 1): blue, (1, 4): red}, [(1, 1), (1, 4)])
+    pooled = slot_evidence(tower, x, ["texture", "shape"], 0.1)
+    assert pooled["point_mass"][0, 0, 0] < 1e-6                 # no source found: both pooled into b
+    assert pooled["points"][0, 0, 1, 1] == pytest.approx(0.5, abs=1e-3)   # column between 1 and 4 (of 0..5)
+    ev = slot_evidence(tower, x, ["texture", "shape"], 0.1, split=True, min_split=2.0)
+    (ra, ca_), (rb, cb_) = ev["points"][0, 0].tolist()
+    assert (ra * 3, ca_ * 5) == pytest.approx((1, 1), abs=1e-3) and (rb * 3, cb_ * 5) == pytest.approx((1, 4), abs=1e-3)
+    assert ev["probs"]["texture"][0, 0].argmax().item() == 1   # moved: the red disk
+    assert ev["probs"]["texture"][0, 1].argmax().item() == 2   # base: the peg it now covers, not the stack
+    assert ev["points"][0, 1, 1, 1] * 5 == pytest.approx(4, abs=1e-3)
+    # the same move the other way round: source and destination swap with it
+    back = _coloured_input(b, a, {(1, 1): blue, (1, 4): red}, {(1, 1): red, (1, 4): wood}, [(1, 1), (1, 4)])
+    ev = slot_evidence(tower, back, ["texture", "shape"], 0.1, split=True)
+    assert ev["points"][0, 0, 0, 1] * 5 == pytest.approx(4, abs=1e-3) and ev["points"][0, 0, 1, 1] * 5 == pytest.approx(1, abs=1e-3)
+    # two neighbouring cells (a rotation in place) stay one blob: nothing is split
+    r = a.clone()
+    r[:, 1, 2] = _cell(1, 1)
+    x = _coloured_input(a, r, {(1, 1): red}, {(1, 1): blue, (1, 2): red}, [(1, 1), (1, 2)])
+    assert torch.equal(slot_evidence(tower, x, ["texture", "shape"], 0.1, split=True)["features"],
+                       slot_evidence(tower, x, ["texture", "shape"], 0.1)["features"])
+    # split_move alone: the group whose colour before arrives at the other is the source
+    w = torch.zeros(2, 6)
+    w[:, [0, 5]] = 1.0
+    col_a, col_b = torch.zeros(2, 6, 3), torch.zeros(2, 6, 3)
+    col_a[0, 0, 0] = col_b[0, 5, 0] = col_b[0, 0, 2] = 1.0     # video 0: red goes 0 -> 5, uncovering blue
+    col_a[1, 5, 1] = col_b[1, 0, 1] = col_b[1, 5, 2] = 1.0     # video 1: green goes 5 -> 0
+    src, dst, sep = split_move(w, (1, 6), col_a, col_b)
+    assert src.argmax(-1).tolist() == [0, 5] and dst.argmax(-1).tolist() == [5, 0] and sep.tolist() == [5.0, 5.0]
+
+
+def test_relative_positions_name_places_by_the_span_of_the_video_not_the_table():
+    """Three pegs visited anywhere on the table fall in the buckets of -1, 0 and +1 of their video's span."""
+    for shift in (0.0, 0.3):
+        pts = torch.tensor([[[0.5, 0.1 + shift], [0.5, 0.2 + shift], [0.5, 0.3 + shift], [0.9, 0.9]]])
+        span = video_span(pts, torch.tensor([[True, True, True, False]]), (11, 21))
+        idx = relative_buckets(pts[:, :3], span, (11, 21))
+        assert idx[0, :, 1].tolist() == [2, 6, 10] and idx[0, :, 0].tolist() == [6, 6, 6]
+    assert video_span(pts, torch.zeros(1, 4, dtype=torch.bool), (11, 21)).tolist() == [[0.0, 0.0, 1.0]]
+
+
+def test_a_slot_captioner_with_split_moves_and_relative_positions_trains_saves_and_decodes(tmp_path):
+    cfg = CaptionerConfig(frames=3, image_size=IMAGE, vision_source="scratch",
+                          vision={**TINY_VISION, "classes": CLASSES}, select_cells=4, pool=1, cell_dim=8,
+                          git=TINY_GIT, max_new_tokens=10, tags=TAGS, slots=True, split_moves=True,
+                          relative_positions=True)
+    torch.manual_seed(0)
+    tok = build_word_tokenizer(["1. put the [TEX] [SHP] into the [TEX] [SHP]"] + TAGS["texture"] + TAGS["shape"]
+                               + list(POINTER_WORDS))
+    m = Captioner(cfg, tok)
+    enc = m.frame_encoder
+    assert enc.split_moves and enc.relative_positions and "reduce_slot_rel" in dict(enc.named_children())
+    b = _slot_batch(m)
+    import pipelines.models.captioner as cap_module
+
+    calls = []
+    real = cap_module.slot_evidence
+    cap_module.slot_evidence = lambda *a, **k: calls.append(1) or real(*a, **k)
+    try:
+        loss, _ = m.loss(b)
+    finally:
+        cap_module.slot_evidence = real
+    assert len(calls) == 3                 # once per frame: GIT's encoder, the span and the pointer share it
+    loss.backward()
+    assert enc.reduce_slot_rel["col_b"].grad is not None and enc.span is None      # the span is set per forward only
+    with pytest.raises(RuntimeError, match="span"):
+        enc(b["pixel_values"][:, 2])
+    m.eval()
+    text = m.generate(b["pixel_values"])
+    m.save_pretrained(tmp_path / "rel")
+    back = Captioner.from_pretrained(tmp_path / "rel")
+    assert back.config.relative_positions and back.config.split_moves
+    assert back.generate(b["pixel_values"]) == text
+    # without slots both switches are off (nothing to split or place)
+    plain = CaptionerConfig(frames=2, image_size=IMAGE, vision_source="scratch", vision=TINY_VISION, select_cells=4,
+                            pool=1, cell_dim=8, git=TINY_GIT, split_moves=True, relative_positions=True)
+    enc = Captioner(plain, build_word_tokenizer(["a b"])).frame_encoder
+    assert not enc.split_moves and not enc.relative_positions
+
+
 def test_pixel_signature_is_the_mean_colour_of_sub_blocks():
     img = torch.zeros(1, 3, 16, 32)
     img[0, 0, :4, :4] = 1.0                                   # the top-left 4 x 4 pixels red
@@ -138,6 +249,26 @@ def test_transitions_delexicalisation_and_oracle_names_follow_the_labels():
     assert delexicalize("put the red block on the red bowl", [("red", "block"), ("red", "bowl")], [6, 7]) == (
         "put the [TEX] [SHP] on the [TEX] [SHP]", [6, 6, 7, 7])
     assert delexicalize("rotate it", [("red", "block"), None], [2, 3]) == ("rotate it", [])
+
+
+def test_a_name_beyond_the_moved_object_and_base_points_at_the_move_that_put_it_there():
+    """Pyramid: "put the brown block on the red and cyan blocks" names two blocks put down before; each
+    points at the moved slot of the transition that moved it (its latest one), not at a guess."""
+    objs = [{"description": f"{c} block", "shape": "block", "texture": c} for c in ("red", "cyan", "brown")]
+    subs = [{"text": "put the red block on the left of the stand", "objects": ["red block"], "end": 11},
+            {"text": "put the cyan block in the middle of the stand", "objects": ["cyan block"], "end": 21},
+            {"text": "put the brown block on the red and cyan blocks", "objects": ["brown block"], "end": 31}]
+    ep = DemoEpisode(0, "t", "L1", 0, 32, subs, [0, 10, 20, 30], objects=objs)
+    known = {"texture": {"red": "red", "cyan": "cyan", "brown": "brown"}, "shape": {}}
+    texts, ptrs = slot_caption_targets(ep, [0, 1, 2], ep.keyframes, known)
+    assert texts[2] == "put the [TEX] block on the [TEX] and [TEX] blocks"
+    assert ptrs == [2, 4, 6, 2, 4]                            # brown: this move's slot; red, cyan: their moves'
+    # moved again later: the latest move it was in is the one pointed at
+    subs2 = [*subs[:2], {"text": "put the red block on the cyan block", "objects": ["red block"], "end": 31},
+             {"text": "put the brown block on the red block", "objects": ["brown block"], "end": 41}]
+    ep2 = DemoEpisode(0, "t", "L1", 0, 42, subs2, [0, 10, 20, 30, 40], objects=objs)
+    _, ptrs2 = slot_caption_targets(ep2, [0, 1, 2, 3], ep2.keyframes, known)
+    assert ptrs2 == [2, 4, 6, 4, 8, 6]
 
 
 def _slot_model(frames: int = 3) -> Captioner:

@@ -92,6 +92,29 @@ def test_checkpoint_of_another_config_is_not_resumed(tmp_path):
     assert t.try_resume() is None and t.step == 0
 
 
+def test_checkpoints_of_another_config_never_crowd_out_this_runs_own(tmp_path):
+    """Pruning keeps this run's newest checkpoints: another config's, numbered higher, stay but do not count."""
+    old = Trainer("run", _model(), _config(max_steps=30, checkpoint_every=10), _loss_fn, _batch_fn,
+                  checkpoint_dir=tmp_path, fingerprint="old")
+    old.fit()
+    assert [p.name for p in old.checkpoints()] == ["step_0000020", "step_0000030"]
+
+    def dying_batch_fn(step, rank, world):
+        if step == 12:
+            raise _Killed
+        return _batch_fn(step, rank, world)
+
+    new = Trainer("run", _model(), _config(keep_checkpoints=2), _loss_fn, dying_batch_fn, checkpoint_dir=tmp_path,
+                  fingerprint="new")
+    with pytest.raises(_Killed):
+        new.fit()
+    assert [p.name for p in new.own_checkpoints()] == ["step_0000005", "step_0000010"]
+    assert {"step_0000020", "step_0000030"} <= {p.name for p in new.checkpoints()}   # not deleted either
+    again = Trainer("run", _model(seed=5), _config(keep_checkpoints=2), _loss_fn, _batch_fn, checkpoint_dir=tmp_path,
+                    fingerprint="new")
+    assert again.try_resume() is not None and again.step == 10
+
+
 def test_nan_loss_stops_with_a_message_naming_the_step(tmp_path):
     def loss_fn(m, b):
         loss = torch.nn.functional.mse_loss(m(b[0]), b[1])
