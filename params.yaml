@@ -484,6 +484,7 @@ captioner:
     split_moves: true
     min_split: 2.0
     relative_positions: true
+    align_sentences: true
     tokenizer: words
     max_new_tokens: 80
     frame_deltas: true
@@ -494,7 +495,7 @@ captioner:
       motion_threshold: 1.0
       min_gap: 8
   train:
-    max_steps: 1000
+    max_steps: 1600
     max_minutes: 20.0
     batch_size: 16
     lr: 0.001
@@ -525,6 +526,7 @@ captioner:
     - visual_projection
     - img_temporal_embedding
     - pointer
+    - sentence_align
     train:
       max_steps: 150
       max_minutes: 6.0

@@ -364,7 +364,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                "code": code_hash(*code_modules()), "clips": bool(cc.clips),
                "copy": {k: list(v) for k, v in copy.items()},
                "test_per_task": int(cc.test_per_task)}
-    train_modules = tuple(t for t in lc["train_modules"] if mcfg.slots or t not in SLOT_MODULES)
+    train_modules = tuple(t for t in lc["train_modules"] if (mcfg.slots or t not in SLOT_MODULES)
+                          and (mcfg.align_sentences or t != "sentence_align"))
     plan = [Phase("base", tc, make_batch_fn(tc))] if tc is not None else []
     if ltc is not None:
         plan.append(Phase("lora", ltc, make_batch_fn(ltc), fingerprint={"lora": {k2: v for k2, v in lc.items()

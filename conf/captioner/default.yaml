@@ -1,7 +1,7 @@
 # Stage `train_captioner` (pipelines/train_captioner.py): MultiReAct's video captioner, GIT over key frames of
 # a demonstration video + learned temporal embedding, generating "1. <sub-instruction> 2. ...".
 # Default profile: small GIT built from config on the frozen pretrained tower (models/vision); phase `base`
-# trains it, phase `lora` adapts it with LoRA on attention. Budget: 9.5 of the 40 training minutes on 2 cores
+# trains it, phase `lora` adapts it with LoRA on attention. Budget: 1,600 + 150 steps, about 10.5 min on 1 thread
 # (reward 5, vision pretraining + GCMP the rest).
 # Paper profile overrides (conf/experiment/paper.yaml):
 #   captioner.model.git_source: microsoft/git-base-vatex   (or a local copy), captioner.model.vision_source: git,
@@ -67,6 +67,9 @@ model:                                  # pipelines.models.captioner.CaptionerCo
   min_split: 2.0                        # split_moves: tower cells between the two groups at which it is a move
   relative_positions: true              # slots: also embed each slot's place relative to the span of the video's moves
                                         # (the stand moves more than a peg's width: absolute cells cannot name the peg)
+  align_sentences: true                 # slots: the decoder's state in sentence k also reads transition k's two slots
+                                        # (the k-th move; without it hanoi's pegs were written from the language prior:
+                                        # one sequence for every video, its training videos' too)
   tokenizer: words                      # words (case-preserving word level, trained on the training captions) | path / hub id
   max_new_tokens: 80                    # generation limit
   frame_deltas: true                    # join each frame's tower features with their change since the previous frame
@@ -77,7 +80,9 @@ model:                                  # pipelines.models.captioner.CaptionerCo
     motion_threshold: 1.0               # the first difference above this starts the first action
     min_gap: 8                          # frames between two key frames at least
 train:                                  # phase `base` (pipelines.models.training.TrainConfig); max_steps 0 skips it
-  max_steps: 1000                       # the budget, in optimizer steps (0.7 s each with 1 thread on the shared 2-core box)
+  max_steps: 1600                       # the budget, in optimizer steps (0.36 s each with 1 thread on this 2-core box).
+                                        # 1600, not 1000: with align_sentences, hanoi's pegs right 69% -> 71% of moves
+                                        # and ravens 36.6% -> 42.6% per sub-instruction (2000: pegs 78%, ravens 40.6%)
   max_minutes: 20.0                     # safety cap only (reported when hit)
   batch_size: 16                        # videos per process per step
   lr: 1.0e-3                            # AdamW peak learning rate
@@ -101,7 +106,8 @@ lora:                                   # phase `lora`: peft LoRA on the text de
   alpha: 16                             # LoRA scaling numerator (scale = alpha / r)
   dropout: 0.05
   target_modules: [query, value]        # GIT text attention projections (the tower's attention is not touched)
-  train_modules: [image_encoder.reduce, image_encoder.role, visual_projection, img_temporal_embedding, pointer]
+  train_modules: [image_encoder.reduce, image_encoder.role, visual_projection, img_temporal_embedding, pointer,
+                  sentence_align]
                                         # trained beside LoRA (reduce matches reduce_slot too)
   train:                                # TrainConfig of the LoRA phase
     max_steps: 150

@@ -47,6 +47,7 @@ captioner:
     slots: false                     # slots read our tower's tags; GIT's CLIP encoder has none
     split_moves: false               # (both read the slots)
     relative_positions: false
+    align_sentences: false
   train: {max_steps: 0}              # no base phase: the checkpoint is frozen
   lora:
     train_modules: [visual_projection, img_temporal_embedding]   # GIT's own image side (no tower projector)

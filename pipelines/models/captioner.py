@@ -102,6 +102,7 @@ def format_caption(sub_instructions: Sequence[str]) -> str:
 
 
 _ITEM = re.compile(r"(?:^|\s)\d+\s?\.(?=\s|$)")
+_NUMBER = re.compile(r"\d+\.")    # a list item's number as the word tokenizer keeps it ("3.")
 
 
 def parse_caption(text: Any) -> list[str]:
@@ -329,6 +330,7 @@ class CaptionerConfig:
     split_moves: bool = False                  # slots only: tell a move off an occupied place from a rotation
     min_split: float = 2.0                     # split_moves: cells between the two groups at which it is a move
     relative_positions: bool = False           # slots only: also embed each slot's place relative to the video's span
+    align_sentences: bool = False              # slots only: sentence k reads the slots of key-frame transition k
 
     def __post_init__(self) -> None:
         self.image_size = tuple(int(v) for v in self.image_size)  # type: ignore[assignment]
@@ -777,6 +779,25 @@ class TowerFrameEncoder(nn.Module):
         return BaseModelOutput(last_hidden_state=r.reshape(b, self.tokens, -1))
 
 
+def sentence_slots(input_ids: torch.Tensor, number_ids: torch.Tensor, h_slots: torch.Tensor) -> torch.Tensor:
+    """(B, T, 2 H): at every text position, the hidden states of the two slots (moved, base) of key-frame
+    transition k when the position is in sentence k of the numbered list (k = how many item numbers
+    "1.", "2.", ... the text has up to there; 0 before the first: the first frame, which shows no change).
+    Sentence k describes the k-th move, which the k-th transition shows (a video with fewer key frames than
+    moves: the last transition; the model learns how much to trust it).
+
+    >>> ids = torch.tensor([[0, 7, 5, 8, 5]])                # BOS "1." word "2." word
+    >>> slots = torch.arange(6.0).reshape(1, 6, 1)          # 3 frames x (moved, base)
+    >>> sentence_slots(ids, torch.tensor([7, 8]), slots)[0, :, 0].tolist()
+    [0.0, 2.0, 2.0, 4.0, 4.0]
+    """
+    k = h_slots.shape[1] // len(SLOT_ROLES)
+    sent = torch.isin(input_ids, number_ids.to(input_ids.device)).long().cumsum(1).clamp(max=k - 1)   # (B, T)
+    b, t = sent.shape
+    pair = h_slots.reshape(b, k, len(SLOT_ROLES) * h_slots.shape[-1])                                # (B, K, 2H)
+    return pair.gather(1, sent[..., None].expand(b, t, pair.shape[-1]))
+
+
 class Renamer:
     """Counterfactual names for training with object tags: permute the classes of a tag head (say
     texture; only ``classes`` when given) and rewrite the captions (or assertions) alike ("red
@@ -1018,6 +1039,12 @@ class Captioner(nn.Module):
             h = git.config.hidden_size
             self.pointer = nn.ModuleDict({"query": nn.Linear(h, h), "key": nn.Linear(h, h)})
             self.pointer_ids = [tokenizer.convert_tokens_to_ids(w) for w in POINTER_WORDS]
+            if c.align_sentences:  # text hidden += W [moved slot, base slot] of the transition its sentence is on
+                self.sentence_align = nn.Linear(2 * h, h)
+                nn.init.zeros_(self.sentence_align.weight)
+                nn.init.zeros_(self.sentence_align.bias)
+                numbers = sorted(i for w, i in tokenizer.get_vocab().items() if _NUMBER.fullmatch(w))
+                self.register_buffer("number_ids", torch.tensor(numbers, dtype=torch.long), persistent=False)
         if c.vision_source == "git":
             self.register_buffer("mean", torch.tensor(CLIP_MEAN).view(1, 1, 3, 1, 1), persistent=False)
             self.register_buffer("std", torch.tensor(CLIP_STD).view(1, 1, 3, 1, 1), persistent=False)
@@ -1128,7 +1155,10 @@ class Captioner(nn.Module):
                                    pixel_values=pixel_values).last_hidden_state
         n_img = self.tokens_per_frame * k
         img = hidden[:, :n_img].reshape(hidden.shape[0], k, self.tokens_per_frame, -1)
-        return hidden[:, n_img:], img[:, :, -len(SLOT_ROLES):].flatten(1, 2)
+        h_text, h_slots = hidden[:, n_img:], img[:, :, -len(SLOT_ROLES):].flatten(1, 2)
+        if self.config.align_sentences:
+            h_text = h_text + self.sentence_align(sentence_slots(input_ids, self.number_ids, h_slots))
+        return h_text, h_slots
 
     def _pointer_logits(self, h_text, h_slots, valid):
         q, kk = self.pointer["query"](h_text), self.pointer["key"](h_slots)
@@ -1345,7 +1375,7 @@ def unfreeze(model: nn.Module, train_modules: Sequence[str], field_name: str, sk
 #: modules trained next to the LoRA weights: the image side between the frozen tower and the decoder
 LORA_TRAIN_MODULES = ("image_encoder.reduce", "visual_projection", "img_temporal_embedding")
 #: modules only a ``slots`` model has (dropped from ``train_modules`` of a model without slots)
-SLOT_MODULES = ("image_encoder.role", "pointer")
+SLOT_MODULES = ("image_encoder.role", "pointer", "sentence_align")
 
 
 def apply_lora(model: Captioner, r: int = 8, alpha: int = 16, dropout: float = 0.05,

@@ -182,7 +182,7 @@ def test_a_slot_captioner_with_split_moves_and_relative_positions_trains_saves_a
     cfg = CaptionerConfig(frames=3, image_size=IMAGE, vision_source="scratch",
                           vision={**TINY_VISION, "classes": CLASSES}, select_cells=4, pool=1, cell_dim=8,
                           git=TINY_GIT, max_new_tokens=10, tags=TAGS, slots=True, split_moves=True,
-                          relative_positions=True)
+                          relative_positions=True, align_sentences=True)
     torch.manual_seed(0)
     tok = build_word_tokenizer(["1. put the [TEX] [SHP] into the [TEX] [SHP]"] + TAGS["texture"] + TAGS["shape"]
                                + list(POINTER_WORDS))
@@ -202,6 +202,9 @@ def test_a_slot_captioner_with_split_moves_and_relative_positions_trains_saves_a
     assert len(calls) == 3                 # once per frame: GIT's encoder, the span and the pointer share it
     loss.backward()
     assert enc.reduce_slot_rel["col_b"].grad is not None and enc.span is None      # the span is set per forward only
+    assert m.sentence_align.weight.grad is not None and m.sentence_align.weight.grad.abs().sum() > 0
+    ids = m.number_ids.tolist()
+    assert m.tokenizer.convert_tokens_to_ids("1.") in ids and m.tokenizer.convert_tokens_to_ids("put") not in ids
     with pytest.raises(RuntimeError, match="span"):
         enc(b["pixel_values"][:, 2])
     m.eval()
