@@ -2,7 +2,7 @@
 # a demonstration video + learned temporal embedding, generating "1. <sub-instruction> 2. ...".
 # Default profile: small GIT built from config on the frozen pretrained tower (models/vision); phase `base`
 # trains it, phase `lora` adapts it with LoRA on attention. Budget: 1,600 + 150 steps, about 10.5 min on 1 thread
-# (reward 5, vision pretraining + GCMP the rest).
+# (the whole stage: about 12 min on this 2-core machine, the frame cache included).
 # Paper profile overrides (conf/experiment/paper.yaml):
 #   captioner.model.git_source: microsoft/git-base-vatex   (or a local copy), captioner.model.vision_source: git,
 #   captioner.model.tokenizer: microsoft/git-base-vatex, captioner.model.frames: 6, captioner.train.max_steps: 0
