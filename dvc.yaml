@@ -79,7 +79,7 @@ stages:
     cmd: >-
       python -m pipelines.demos --params params.yaml demos.out_dir=data/demos_heldout
       demos.metrics=reports/data/demos_heldout.json demos.headline=reports/metrics/demos_heldout.json
-      demos.levels=[L2,L3] demos.episodes=3
+      demos.levels=[L2,L3] demos.episodes=${demos.heldout_episodes}
       demos.seed_start=50000 demos.mcap_per_task=0
     deps:
       - pipelines/demos.py

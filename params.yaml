@@ -262,6 +262,7 @@ demos:
   encoder_threads: null
   mcap_per_task: 1
   ravens_episodes: 60
+  heldout_episodes: 3
 pretrain_vision:
   scenes_dir: data/scenes
   train_splits:

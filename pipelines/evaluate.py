@@ -262,15 +262,17 @@ def metrics_from_rows(df: pd.DataFrame, suite: str, agent: str, profile: str = "
 
 
 def headline_names(suite_name: str) -> list[str]:
-    """The names of a run's headline numbers. A suite of two levels shows both (ravens, scored by
-    partial credit, its mean score: ``seen``, ``unseen``); one of more shows the mean over its levels and the
-    last, hardest one (vima: ``avg``, ``L4``), so a DAG of a dozen evaluation runs stays a readable
-    ``dvc exp show`` (issue 13). Every level's figure stays in the run's metrics.json."""
+    """The names of a run's headline numbers: the mean over the suite's levels (``avg``) and, for a suite
+    of more than two levels, the last, hardest one too (vima: ``avg``, ``L4``; ravens, scored by partial
+    credit: ``avg`` of ``seen`` and ``unseen``, Table 1's figure). A reward or captioner experiment
+    reruns four ravens agents: with both splits each, their 36-character columns pushed the changed
+    parameter itself out of a 160-column ``dvc exp show --only-changed`` (``tests/test_dvc_smoke.py``).
+    Every level's figure stays in the run's metrics.json and the report's tables."""
     from pipelines.tasks import load_suite
 
     suite = load_suite(suite_name)
     levels = list(suite.level_names())
-    names = levels if len(levels) <= 2 else ["avg", levels[-1]]
+    names = ["avg"] if len(levels) <= 2 else ["avg", levels[-1]]
     return names
 
 

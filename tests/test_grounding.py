@@ -130,3 +130,19 @@ def test_a_misnamed_pickable_shape_snaps_to_the_one_the_instruction_names():
                  "put the star and the flower in the box")
     assert two.sub_instructions == ["put the heart in the box"] and two.snapped == []
     assert ground(["put the heart in the box"], "pack a shape in the box", "pack a shape in the box").snapped == []
+
+
+def test_a_misnamed_colour_snaps_to_the_one_the_instruction_names_and_no_caption_does():
+    """The demonstration's zone was the instruction's blue square; a caption calling it yellow names a colour
+    the mapping does not know while blue goes unsaid, so yellow is blue misnamed and becomes blue's image.
+    Two unknown colours, or none of the instruction's colours left unsaid, and the colour is dropped."""
+    demo, here = "push the pile of cyan blocks into the blue square", "push the pile of red blocks into the green square"
+    g = ground(["push the cyan blocks into the yellow zone"], demo, here)
+    assert g.sub_instructions == ["push the red blocks into the green zone"] and g.snapped == ["yellow"]
+    assert not g.dropped
+    g = ground(["push the gray blocks into the yellow zone"], demo, here)  # two unknown: which is which?
+    assert g.sub_instructions == ["push the blocks into the zone"] and g.dropped == ["gray", "yellow"]
+    g = ground(["push the cyan blocks into the cyan zone"], demo, here)  # blue unsaid, but nothing unknown
+    assert g.sub_instructions == ["push the red blocks into the red zone"] and not g.snapped
+    g = ground(["push the cyan blocks into the blue zone", "then the yellow one"], demo, here)  # nothing unsaid
+    assert g.sub_instructions[1] == "then the one" and g.dropped == ["yellow"]

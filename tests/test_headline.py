@@ -42,4 +42,8 @@ def test_evaluate_headline_is_the_mean_over_tasks_per_level():
     assert evaluate.headline(compose(["eval.headline=null"]), metrics).path is None
     ravens = evaluate.headline(cfg, {"suite": "ravens", "agent": "oracle", "tasks": {
         "towers_of_hanoi": {"seen": {"mean_score": 0.5, "success_rate": 0.0}}}})
-    assert ravens.numbers == {"seen": 0.5, "unseen": None}
+    assert ravens.numbers == {"avg": 0.5}  # the splits covered; each split's figure stays in metrics.json
+    ravens = evaluate.headline(cfg, {"suite": "ravens", "agent": "oracle", "tasks": {
+        "towers_of_hanoi": {"seen": {"mean_score": 0.5}, "unseen": {"mean_score": 0.25}},
+        "packing_shapes": {"seen": {"mean_score": 1.0}, "unseen": {"mean_score": 0.75}}}})
+    assert ravens.numbers == {"avg": round((0.75 + 0.5) / 2, 4)}

@@ -25,3 +25,5 @@ mcap_per_task: 1          # MCAP rollout logs of the first N kept episodes per (
 ravens_episodes: 60       # stage demos_ravens: episodes per ravens task (split seen; dvc.yaml passes it as demos.episodes).
                           # 60, not 20: 56 training videos per task instead of 16 took the captioner on ravens from
                           # 16% to 24% per sub-instruction and multireact_cap from 38 to 44 (pyramid 18 -> 53); ~11 min
+heldout_episodes: 3       # stage demos_heldout: episodes per (task, level) at L2 and L3 (dvc.yaml passes it as
+                          # demos.episodes): the captioner's and reward's out-of-distribution test sets

@@ -17,6 +17,7 @@ demos:
   episodes: 2
   mcap_per_task: 0
   ravens_episodes: 1
+  heldout_episodes: 1
 pretrain_vision:
   train: {max_steps: 10, eval_every: 5, checkpoint_every: 5}
 gcmp:

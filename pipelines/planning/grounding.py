@@ -24,6 +24,10 @@ offline planner does it with :func:`ground`, deterministically:
    A pickable shape the mapping does not know, when the demonstration's instruction names exactly
    one pickable shape, is that shape misnamed ("put the letter V in the brown box" of "pack the
    cross ...": the demonstration moves the cross), so it becomes that shape's image (``snapped``).
+   Likewise a colour the mapping does not know, when it is the only such colour in the captions and the
+   demonstration's instruction names exactly one colour no caption names, is that colour misnamed
+   ("push the cyan blocks into the yellow zone" of "... cyan blocks into the blue square": the zone's
+   colour is the one the instruction gives and the captions miss), so it becomes that colour's image.
    Other shapes and places it does not know stay as they are.
 
 Instructions that do not share a template leave the captions unchanged (``aligned`` false).
@@ -192,12 +196,28 @@ def _snap_target(m: dict[tuple[str, str], str]) -> str | None:
     return next(iter(named.values())) if len(named) == 1 else None
 
 
+def _snap_colour(m: dict[tuple[str, str], str], sentences: Sequence[str]) -> str | None:
+    """The one colour of ``sentences`` the mapping does not know, mapped to the image of the one colour of the
+    demonstration's instruction that no sentence names (None, and ``m`` unchanged, unless both are unique)."""
+    said = {x for s in sentences for kind, x in chunks(s) if kind == "colour"}
+    unknown = {x for x in said if ("colour", x) not in m}
+    unused = {x for (kind, x) in m if kind == "colour" and x not in said}
+    if len(unknown) != 1 or len(unused) != 1:
+        return None
+    x = unknown.pop()
+    m[("colour", x)] = m[("colour", unused.pop())]
+    return x
+
+
 def ground(sub_instructions: Sequence[str], demo_instruction: str | None, instruction: str) -> Grounding:
     """The demonstration's ``sub_instructions`` rewritten for this episode (see the module docstring).
 
     >>> ground(["put the gray flower in the brown box"], "pack the flower in the brown box",
     ...        "pack the cross in the brown box").sub_instructions
     ['put the cross in the brown box']
+    >>> ground(["push the cyan blocks into the yellow zone"], "push the pile of cyan blocks into the blue square",
+    ...        "push the pile of red blocks into the green square").sub_instructions
+    ['push the red blocks into the green zone']
     >>> ground(["put the red block on the left"], "stack the blocks", "sort the blocks").aligned
     False
     """
@@ -210,7 +230,8 @@ def ground(sub_instructions: Sequence[str], demo_instruction: str | None, instru
     _shared_places(m, subs)
     _complete_places(m, [*subs, str(demo_instruction)])
     snap = _snap_target(m)
-    out, dropped, snapped = [], [], []
+    colour = _snap_colour(m, subs)
+    out, dropped, snapped = [], [], [colour] if colour is not None else []
     for s in subs:
         parts = []
         for kind, x in chunks(s):
