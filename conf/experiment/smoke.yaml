@@ -3,6 +3,8 @@
 # meaningless): python -m pipelines.config experiment=smoke > params.yaml && dvc repro
 eval:
   episodes: 1
+index:
+  episodes: 1   # instructions per task for the retrieval accuracy (the index itself is the same)
 sweep:
   episodes: 1
 scenes:
@@ -28,6 +30,7 @@ gcmp:
   eval: {limit: 20, latency_queries: 3, val_queries: 20}
 captioner:
   test_per_task: 1
+  model: {max_new_tokens: 16}   # an untrained decoder never stops: each caption ran to 80 tokens (also in MultiReAct)
   train: {max_steps: 10, eval_every: 5, checkpoint_every: 5}
   lora:
     train: {max_steps: 5, eval_every: 5, checkpoint_every: 5}
