@@ -214,6 +214,10 @@ def test_a_sweep_runs_on_dvcs_queue_and_reads_back_with_exp_show(repo):
     baseline's params, lock and outputs), as README says: a queued run starts from the workspace."""
     sh(repo, "git", "checkout", "--", ".")  # an earlier test left reward20's results in the workspace
     sh(repo, DVC, "checkout", "--force")
+    # neither brings back an uncached output (an evaluation's metrics.json): its stage reruns, seconds here
+    dirty = status(repo)
+    assert set(dirty) <= {"report"} | _dependants(repo, "train_reward"), dirty
+    sh(repo, DVC, "repro")
     assert status(repo) == {}
     for lam in ("0.5", "1"):
         sh(repo, DVC, "exp", "run", "--queue", *SMOKE, "-S", f"retrieval.lam={lam}", "--name", f"lam{lam}",
