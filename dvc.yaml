@@ -376,8 +376,7 @@ stages:
         - reports/eval/${item.suite}/${item.agent}/episodes.parquet
         - reports/eval/${item.suite}/${item.agent}/keyframes
         - reports/eval/${item.suite}/${item.agent}/traces
-        - reports/eval/${item.suite}/${item.agent}/metrics.json:  # per task and level (the report reads it)
-            cache: false
+        - reports/eval/${item.suite}/${item.agent}/metrics.json  # per task and level (the report reads it)
       metrics:
         - reports/metrics/eval/${item.suite}-${item.agent}.json:
             cache: false
@@ -414,8 +413,7 @@ stages:
         - reports/eval/${item.suite}/${item.agent}/episodes.parquet
         - reports/eval/${item.suite}/${item.agent}/keyframes
         - reports/eval/${item.suite}/${item.agent}/traces
-        - reports/eval/${item.suite}/${item.agent}/metrics.json:  # per task and level (the report reads it)
-            cache: false
+        - reports/eval/${item.suite}/${item.agent}/metrics.json  # per task and level (the report reads it)
       metrics:
         - reports/metrics/eval/${item.suite}-${item.agent}.json:
             cache: false
@@ -459,8 +457,7 @@ stages:
         - reports/eval/${item.suite}/${item.agent}/episodes.parquet
         - reports/eval/${item.suite}/${item.agent}/keyframes
         - reports/eval/${item.suite}/${item.agent}/traces
-        - reports/eval/${item.suite}/${item.agent}/metrics.json:  # per task and level (the report reads it)
-            cache: false
+        - reports/eval/${item.suite}/${item.agent}/metrics.json  # per task and level (the report reads it)
       metrics:
         - reports/metrics/eval/${item.suite}-${item.agent}.json:
             cache: false
@@ -493,8 +490,7 @@ stages:
       - reports/eval/vima/ramp_enriched/episodes.parquet
       - reports/eval/vima/ramp_enriched/keyframes
       - reports/eval/vima/ramp_enriched/traces
-      - reports/eval/vima/ramp_enriched/metrics.json:
-          cache: false
+      - reports/eval/vima/ramp_enriched/metrics.json
     metrics:
       - reports/metrics/eval/vima-ramp_enriched.json:
           cache: false
@@ -556,8 +552,7 @@ stages:
         - reports/eval/vima/ramp_sweep_${item.method}_lam${item.lam}/episodes.parquet
         - reports/eval/vima/ramp_sweep_${item.method}_lam${item.lam}/keyframes
         - reports/eval/vima/ramp_sweep_${item.method}_lam${item.lam}/traces
-        - reports/eval/vima/ramp_sweep_${item.method}_lam${item.lam}/metrics.json:
-            cache: false
+        - reports/eval/vima/ramp_sweep_${item.method}_lam${item.lam}/metrics.json
 
   report:
     # reads every run under reports/eval (the whole folder is its dependency: one column in `dvc exp show`,
