@@ -1,4 +1,4 @@
-"""DVC as its users use it, over the smoke experiment in a fresh clone (slow: ~6-10 min on 2 cores).
+"""DVC as its users use it, over the smoke experiment in a fresh clone (slow: ~15 min on 2 cores).
 
 After ``dvc repro`` the workspace is clean; one parameter dirties only its stage and what depends on
 it; ``dvc exp show --only-changed`` shows a one-key experiment's parameters and metrics whole in 160
@@ -214,7 +214,8 @@ def test_a_sweep_runs_on_dvcs_queue_and_reads_back_with_exp_show(repo):
     baseline's params, lock and outputs), as README says: a queued run starts from the workspace."""
     sh(repo, "git", "checkout", "--", ".")  # an earlier test left reward20's results in the workspace
     sh(repo, DVC, "checkout", "--force")
-    # neither brings back an uncached output (an evaluation's metrics.json): its stage reruns, seconds here
+    # neither brings back an uncached output (an evaluation's metrics.json was one until 869fdfb): whatever
+    # is left dirty must be the reward's dependants, and its stages rerun (seconds here; nothing now)
     dirty = status(repo)
     assert set(dirty) <= {"report"} | _dependants(repo, "train_reward"), dirty
     sh(repo, DVC, "repro")
