@@ -136,7 +136,8 @@ def test_a_misnamed_colour_snaps_to_the_one_the_instruction_names_and_no_caption
     """The demonstration's zone was the instruction's blue square; a caption calling it yellow names a colour
     the mapping does not know while blue goes unsaid, so yellow is blue misnamed and becomes blue's image.
     Two unknown colours, or none of the instruction's colours left unsaid, and the colour is dropped."""
-    demo, here = "push the pile of cyan blocks into the blue square", "push the pile of red blocks into the green square"
+    demo = "push the pile of cyan blocks into the blue square"
+    here = "push the pile of red blocks into the green square"
     g = ground(["push the cyan blocks into the yellow zone"], demo, here)
     assert g.sub_instructions == ["push the red blocks into the green zone"] and g.snapped == ["yellow"]
     assert not g.dropped

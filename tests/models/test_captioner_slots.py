@@ -168,6 +168,23 @@ def test_split_move_tells_where_an_object_left_from_where_it_went_when_both_stay
     assert src.argmax(-1).tolist() == [0, 5] and dst.argmax(-1).tolist() == [5, 0] and sep.tolist() == [5.0, 5.0]
 
 
+def test_split_move_breaks_the_bare_peg_tie_by_what_looks_like_the_surroundings_afterwards():
+    """A lone disk from one bare peg to another: source and destination both swap disk and bare peg, so the
+    colour test ties; the place that came to look like the unchanged table is where the disk left.
+    Both directions, so an arbitrary tie-break (always one side) cannot pass."""
+    table, disk = torch.tensor([0.5, 0.5, 0.45]), torch.tensor([0.9, 0.1, 0.1])
+    w = torch.zeros(2, 10)
+    w[:, [2, 7]] = 1.0
+    col_a, col_b = table.repeat(2, 10, 1), table.repeat(2, 10, 1)   # a bare peg looks like the table
+    col_a[0, 2] = col_b[0, 7] = disk                                 # video 0: the disk goes 2 -> 7
+    col_a[1, 7] = col_b[1, 2] = disk                                 # video 1: 7 -> 2
+    src, dst, _ = split_move(w, (1, 10), col_a, col_b)
+    assert src.argmax(-1).tolist() == [2, 7] and dst.argmax(-1).tolist() == [7, 2]
+    # nothing unchanged to compare with: the colour test alone decides (here still a tie: no crash, no NaN)
+    src, dst, _ = split_move(torch.ones(2, 10), (1, 10), col_a, col_b)
+    assert torch.isfinite(src).all() and torch.isfinite(dst).all()
+
+
 def test_relative_positions_name_places_by_the_span_of_the_video_not_the_table():
     """Three pegs visited anywhere on the table fall in the buckets of -1, 0 and +1 of their video's span."""
     for shift in (0.0, 0.3):
