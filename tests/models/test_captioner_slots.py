@@ -291,10 +291,10 @@ def test_a_name_beyond_the_moved_object_and_base_points_at_the_move_that_put_it_
     assert ptrs2 == [2, 4, 6, 4, 8, 6]
 
 
-def _slot_model(frames: int = 3) -> Captioner:
+def _slot_model(frames: int = 3, **extra) -> Captioner:
     cfg = CaptionerConfig(frames=frames, image_size=IMAGE, vision_source="scratch",
                           vision={**TINY_VISION, "classes": CLASSES}, select_cells=4, pool=1, cell_dim=8,
-                          git=TINY_GIT, max_new_tokens=10, tags=TAGS, slots=True)
+                          git=TINY_GIT, max_new_tokens=10, tags=TAGS, slots=True, **extra)
     torch.manual_seed(0)
     tok = build_word_tokenizer(["1. put the [TEX] [SHP] into the [TEX] [SHP]"] + TAGS["texture"] + TAGS["shape"]
                                + list(POINTER_WORDS))
@@ -344,6 +344,28 @@ def test_slot_captioner_learns_the_pointer_and_decodes_tag_words(tmp_path):
     m.save_pretrained(tmp_path / "slots")
     back = Captioner.from_pretrained(tmp_path / "slots")
     assert back.generate(b["pixel_values"]) == m.generate(b["pixel_values"])
+
+
+def test_cached_decoding_steps_equal_the_full_forward_at_every_position():
+    """decode_slots feeds one token a step through GIT's key / value cache; the last position's hidden state
+    and the slots must be those of the full forward over the frames and the whole text, with LoRA too."""
+    m = _slot_model(align_sentences=True, split_moves=True, relative_positions=True)   # the default profile's
+    torch.nn.init.normal_(m.sentence_align.weight, std=0.5)   # make the sentence alignment count
+    b = _slot_batch(m)
+    pv, ids = b["pixel_values"], b["input_ids"]
+    ev = m.frame_encoder.video_evidence(pv)
+    m.eval()
+    for lora in (False, True):
+        if lora:
+            apply_lora(m, train_modules=("pointer",))
+            m.eval()
+        cache = h_slots = None
+        for t in range(1, ids.shape[1] + 1):
+            h_step, h_slots, cache = m._slot_step(ids[:, :t], pv, ev, h_slots, cache)
+            h_full, slots_full = m._slot_forward(ids[:, :t], torch.ones_like(ids[:, :t]), pv, ev)
+            assert torch.allclose(h_step[:, -1], h_full[:, -1], atol=1e-5), (lora, t)
+            assert torch.allclose(h_slots, slots_full, atol=1e-5)
+    assert cache.get_seq_length() == m.image_tokens + ids.shape[1]
 
 
 def test_slots_need_the_tower_and_its_tags():
