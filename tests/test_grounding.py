@@ -143,7 +143,43 @@ def test_a_misnamed_colour_snaps_to_the_one_the_instruction_names_and_no_caption
     assert not g.dropped
     g = ground(["push the gray blocks into the yellow zone"], demo, here)  # two unknown: which is which?
     assert g.sub_instructions == ["push the blocks into the zone"] and g.dropped == ["gray", "yellow"]
-    g = ground(["push the cyan blocks into the cyan zone"], demo, here)  # blue unsaid, but nothing unknown
-    assert g.sub_instructions == ["push the red blocks into the red zone"] and not g.snapped
+    g = ground(["push the cyan zone"], demo, here)  # blue unsaid, but nothing unknown (nor one colour for two)
+    assert g.sub_instructions == ["push the red zone"] and not g.snapped
     g = ground(["push the cyan blocks into the blue zone", "then the yellow one"], demo, here)  # nothing unsaid
     assert g.sub_instructions[1] == "then the one" and g.dropped == ["yellow"]
+
+
+def test_a_patterned_colour_is_the_instructions_colour_it_starts_with():
+    """The tower names a plain green block with the vima texture nearest to it ("green polka dot"): a pattern
+    whose first word is a colour the instruction names is that colour; then the zone's unknown red snaps to the
+    unsaid blue. A pattern of two colours, or of one the instruction does not name, is dropped as before."""
+    demo = "push the pile of green blocks into the blue square"
+    here = "push the pile of purple blocks into the white square"
+    g = ground(["push the green polka dot blocks into the red zone"], demo, here)
+    assert g.sub_instructions == ["push the purple blocks into the white zone"]
+    assert g.snapped == ["green polka dot", "red"] and not g.dropped
+    g = ground(["push the red and yellow stripe blocks into the green zone"],          # two colours in it
+               "push the pile of red blocks into the blue square", here)
+    assert g.sub_instructions == ["push the blocks into the zone"]
+    assert g.dropped == ["green", "red and yellow stripe"] and not g.snapped
+    g = ground(["push the yellow swirl blocks into the orange zone"], demo, here)      # yellow: not named
+    assert g.sub_instructions == ["push the blocks into the zone"] and g.dropped == ["orange", "yellow swirl"]
+
+
+def test_one_colour_for_two_things_gives_the_other_thing_the_unsaid_colour():
+    """"the yellow blocks into the yellow zone" of "the yellow blocks into the gray square": the instruction gives
+    yellow to the blocks and gray goes unsaid, so the zone is gray's image. Nothing unsaid, the colour given once,
+    or a colour the instruction binds to a list ("the blue, cyan and green blocks") and nothing is rebound."""
+    demo = "push the pile of yellow blocks into the gray square"
+    here = "push the pile of green blocks into the cyan square"
+    g = ground(["push the yellow blocks into the yellow zone"], demo, here)
+    assert g.sub_instructions == ["push the green blocks into the cyan zone"] and g.snapped == ["yellow"]
+    g = ground(["push the yellow blocks into the yellow zone", "the gray one"], demo, here)    # gray is said
+    assert g.sub_instructions[0] == "push the green blocks into the green zone" and not g.snapped
+    g = ground(["push the yellow zone"], demo, here)                                           # given once
+    assert g.sub_instructions == ["push the green zone"]
+    pyramid = "stack the {}, cyan and green blocks in a pyramid"
+    g = ground(["put the blue block on the table", "put the cyan block beside the blue block"],
+               pyramid.format("blue"), pyramid.format("red"))
+    assert g.sub_instructions == ["put the red block on the table", "put the cyan block beside the red block"]
+    assert not g.snapped

@@ -50,7 +50,8 @@ __all__ = ["GROUNDING", "MultiReActAgent"]
 
 #: how the loop grounds a demonstration's captions in the episode (tables print it)
 GROUNDING = ("the demonstration's instruction mapped onto the episode's (colours, shapes, places); "
-             "colours it cannot map are dropped")
+             "a misnamed colour or shape snaps to the instruction's when only one fits, other colours "
+             "it cannot map are dropped")
 
 
 class _SimClock:

@@ -28,7 +28,13 @@ offline planner does it with :func:`ground`, deterministically:
    demonstration's instruction names exactly one colour no caption names, is that colour misnamed
    ("push the cyan blocks into the yellow zone" of "... cyan blocks into the blue square": the zone's
    colour is the one the instruction gives and the captions miss), so it becomes that colour's image.
-   Other shapes and places it does not know stay as they are.
+   Before that, a pattern whose first word is a colour the instruction names ("green polka dot" of "the
+   green blocks": the tower's nearest texture for a plain green block) is that colour; after it, a caption
+   that gives one colour to two things ("the yellow blocks into the yellow zone") when the instruction
+   gives it to one of them ("the yellow blocks into the gray square") and leaves exactly one colour unsaid
+   gives the other thing that colour (measured on the saved captions of the 20 ``multireact_cap``
+   separating-piles episodes: 7 -> 18 grounded to the episode's own instruction; no other task's
+   grounding changed). Other shapes and places it does not know stay as they are.
 
 Instructions that do not share a template leave the captions unchanged (``aligned`` false).
 
@@ -209,6 +215,62 @@ def _snap_colour(m: dict[tuple[str, str], str], sentences: Sequence[str]) -> str
     return x
 
 
+def _join(parts: Sequence[tuple[str, str]]) -> str:
+    return re.sub(r" ([,.;:!?])", r"\1", " ".join(x for _, x in parts))
+
+
+def _base_colours(m: dict[tuple[str, str], str], sentences: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Each patterned colour the mapping does not know whose first word is a colour the demonstration's
+    instruction names, and no other word a colour ("green polka dot", "blue swirl": a block of the instruction's
+    green seen as the texture nearest to it), becomes that colour. Returns (the sentences, the textures)."""
+    known = {x for (kind, x) in m if kind == "colour"}
+    out, done = [], []
+    for s in sentences:
+        parts = []
+        for kind, x in chunks(s):
+            head, rest = x.split()[0], " ".join(x.split()[1:])
+            if (kind == "colour" and ("colour", x) not in m and head in known and rest
+                    and not any(k == "colour" for k, _ in chunks(rest))):
+                parts.append((kind, head))
+                done.append(x)
+            else:
+                parts.append((kind, x))
+        out.append(_join(parts))
+    return out, done
+
+
+def _bound_nouns(parts: Sequence[tuple[str, str]]) -> list[tuple[int, str, str]]:
+    """(index, colour, the noun after it) of every colour chunk followed by a shape or a word."""
+    return [(i, x, parts[i + 1][1]) for i, (kind, x) in enumerate(parts[:-1])
+            if kind == "colour" and parts[i + 1][0] in ("shape", "word")]
+
+
+def _rebind_colours(m: dict[tuple[str, str], str], sentences: Sequence[str], demo_instruction: str
+                    ) -> tuple[list[str], list[str]]:
+    """A sentence that gives one colour to two different things ("push the yellow blocks into the yellow
+    zone") when the demonstration's instruction gives that colour to one of them ("yellow blocks") and names
+    exactly one colour no sentence says ("the gray square"): the other thing's colour is that one. Returns
+    (the sentences, the colours rebound)."""
+    binding = {x: n for _, x, n in _bound_nouns(chunks(demo_instruction)) if ("colour", x) in m}
+    said = {x for s in sentences for kind, x in chunks(s) if kind == "colour"}
+    unsaid = {x for (kind, x) in m if kind == "colour" and x not in said}
+    if len(unsaid) != 1:
+        return list(sentences), []
+    spare = unsaid.pop()
+    out, done = [], []
+    for s in sentences:
+        parts = chunks(s)
+        bound = _bound_nouns(parts)
+        for i, x, n in bound:
+            own = binding.get(x)
+            if (own is not None and not _same_word(n, own)
+                    and any(x2 == x and _same_word(n2, own) for _, x2, n2 in bound)):
+                parts[i] = ("colour", spare)
+                done.append(x)
+        out.append(_join(parts))
+    return out, done
+
+
 def ground(sub_instructions: Sequence[str], demo_instruction: str | None, instruction: str) -> Grounding:
     """The demonstration's ``sub_instructions`` rewritten for this episode (see the module docstring).
 
@@ -230,8 +292,10 @@ def ground(sub_instructions: Sequence[str], demo_instruction: str | None, instru
     _shared_places(m, subs)
     _complete_places(m, [*subs, str(demo_instruction)])
     snap = _snap_target(m)
+    subs, textures = _base_colours(m, subs)
     colour = _snap_colour(m, subs)
-    out, dropped, snapped = [], [], [colour] if colour is not None else []
+    subs, rebound = _rebind_colours(m, subs, str(demo_instruction))
+    out, dropped, snapped = [], [], [*textures, *rebound, *([colour] if colour is not None else [])]
     for s in subs:
         parts = []
         for kind, x in chunks(s):
