@@ -396,6 +396,10 @@ def _ranked(scores: np.ndarray, ids: Sequence[str]) -> list[int]:
     return sorted(range(len(ids)), key=lambda i: (-float(scores[i]), ids[i]))
 
 
+#: how many query embeddings a Retriever keeps (:meth:`Retriever._query`; then it starts again)
+QUERY_CACHE = 4096
+
+
 class Retriever:
     """RAMP's coarse-to-fine retriever over a codebase.
 
@@ -430,6 +434,7 @@ class Retriever:
         self.config = config or RetrievalConfig()
         self.device = device
         self._sentence_model = sentence_model
+        self._queries: dict[str, np.ndarray] = {}   # fine-scoring query -> its embedding (see _query)
         self.rewriter = rewriter or OfflineRewriter(DEFAULT_VOCABULARY)
         self._template_vectors: dict[bool, np.ndarray] = {}
         self.scorer: CoarseScorer | None = None
@@ -501,7 +506,7 @@ class Retriever:
         if c.use_rerank:
             if rewritten is None:
                 rewritten = self.rewrite(instruction) or instruction
-            query = embed(self.sentence_model, [rewritten])[0]
+            query = self._query(rewritten)
             fine = self._templates()[candidates] @ query
             final = fine if coarse is None else c.lam * coarse[candidates] + (1 - c.lam) * fine
         else:
@@ -519,6 +524,17 @@ class Retriever:
                 rank=rank,
             ))
         return hits
+
+    def _query(self, text: str) -> np.ndarray:
+        """The sentence embedding of a fine-scoring query, kept (up to ``QUERY_CACHE`` texts): MultiReAct's
+        loop retries a sub-instruction and the same task's episodes repeat them, and each embedding is ~20 ms
+        of MiniLM on one core. The same single-text call as before, so the ranking is unchanged."""
+        q = self._queries.get(text)
+        if q is None:
+            if len(self._queries) >= QUERY_CACHE:
+                self._queries.clear()
+            q = self._queries[text] = embed(self.sentence_model, [text])[0]
+        return q
 
     def order_for_prompt(self, hits: Sequence[Hit]) -> list[Hit]:
         """Hits in prompt order per ``config.reverse_order``."""

@@ -217,6 +217,23 @@ def test_retriever_top1(programs, sentence_model, method):
         assert h.tasks == retriever.program(h.program_id).tasks
 
 
+def test_a_repeated_query_is_embedded_once_and_ranks_the_same(programs, sentence_model):
+    """The loop retries a sub-instruction: its fine-scoring embedding is kept, and the hits do not change."""
+    calls = []
+
+    class Counting:
+        def encode(self, texts, **kw):
+            calls.append(list(texts))
+            return sentence_model.encode(texts, **kw)
+
+    fresh = Retriever(programs, RetrievalConfig(), sentence_model=sentence_model, rewriter=OfflineRewriter(VOCAB))
+    kept = Retriever(programs, RetrievalConfig(), sentence_model=Counting(), rewriter=OfflineRewriter(VOCAB))
+    for query, _ in QUERIES + QUERIES:
+        assert kept.retrieve(query) == fresh.retrieve(query)
+    queries = [c for c in calls if len(c) == 1]                 # the codebase's templates: one batch, once
+    assert len(calls) == len(queries) + 1 and len(queries) == len({kept.rewrite(q) or q for q, _ in QUERIES})
+
+
 def test_lam_one_equals_coarse_order(programs, sentence_model):
     cfg = RetrievalConfig(coarse_k=6, fine_k=6, lam=1.0)
     retriever = Retriever(programs, cfg, sentence_model=sentence_model)
