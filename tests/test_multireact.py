@@ -99,6 +99,48 @@ def test_a_failed_sub_goal_is_retried(gt_agent):
     assert res.outcome == "success"
 
 
+class Warms:
+    """The real actor, recording when the loop warms it (loads its models) against its first act."""
+
+    def __init__(self, actor):
+        self.actor, self.log = actor, []
+
+    def describe(self) -> str:
+        return "warms"
+
+    def warm(self) -> None:
+        self.log.append("warm")
+
+    def begin(self, env, obs, info) -> None:
+        self.log.append("begin")
+        self.actor.begin(env, obs, info)
+
+    def act(self, sub_instruction: str) -> ActOutcome:
+        self.log.append("act")
+        return self.actor.act(sub_instruction)
+
+
+def test_the_loop_loads_its_tools_before_the_first_timed_step(gt_agent, tmp_path):
+    """A model's load is the process's one-off, not the first episode's compute: the loop warms every tool
+    before its steps are timed; a missing model fails there, naming the stage that makes it."""
+    from pipelines.agents.multireact_tools import LearnedCaptioner, LearnedReward
+
+    env, obs, info = episode("put_block_in_bowl", two_block_seed())
+    real = gt_agent.actor
+    gt_agent.actor = Warms(real)
+    try:
+        gt_agent.run_episode(env, obs, info)
+        log = gt_agent.actor.log
+    finally:
+        gt_agent.actor = real
+        env.close()
+    assert log[:2] == ["warm", "begin"] and "act" in log and "warm" not in log[1:]
+    with pytest.raises(FileNotFoundError, match="train_captioner"):
+        LearnedCaptioner(str(tmp_path / "none")).warm()
+    with pytest.raises(FileNotFoundError, match="train_reward"):
+        LearnedReward(str(tmp_path / "none")).warm()
+
+
 class RecordsStart:
     """The ground-truth reward, also recording the start frame the loop passes and the frame now."""
 

@@ -78,6 +78,10 @@ class CaPActor:
         self.api = ProgramAPI(env, self.planner.perceptor, obs, info)
         self.seed = int(env.episode.seed)
 
+    def warm(self) -> None:
+        """Load the retriever's sentence model and template vectors now (the loop's first timed act would)."""
+        self.planner.retriever.warm()
+
     def act(self, sub_instruction: str) -> ActOutcome:
         from pipelines.planning.run import run_on_api
 
@@ -128,6 +132,13 @@ class ImitationActor:
 
     def describe(self) -> str:
         return f"il (CLIPort-style pick / place heat maps, {self.model_dir.name})"
+
+    def warm(self) -> None:
+        """Load the network and its sentence model now (the loop's first timed act would)."""
+        from pipelines.planning.retrieval import load_sentence_model
+
+        _ = self.net
+        load_sentence_model()   # cached per process: the network's first embedding finds it loaded
 
     def begin(self, env: Any, obs: dict, info: dict) -> None:
         self.env, self.obs = env, obs

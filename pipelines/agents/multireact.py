@@ -121,10 +121,18 @@ class MultiReActAgent:
                 if self.demo and getattr(self.captioner, "reads_video", True) else "none (no demonstration)",
                 "max_steps": self.max_steps, "tools": list(self.tools)}
 
+    def warm(self) -> None:
+        """Load every tool's model (captioner, reward, actor) once, before the first episode's timed steps: the
+        load is a process's one-off, not an episode's compute (the first episode of each worker counted it)."""
+        for tool in (self.captioner, self.reward, self.actor):
+            if hasattr(tool, "warm"):
+                tool.warm()
+
     # ------------------------------------------------------------------ the loop
     def run_episode(self, env: Any, obs: dict, info: dict) -> EpisodeResult:
         from pipelines.planning.react import LoopContext, Step
 
+        self.warm()
         clock = _SimClock(env)
         try:
             self.actor.begin(env, obs, info)

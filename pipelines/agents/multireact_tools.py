@@ -205,14 +205,20 @@ class LearnedCaptioner:
                 "banned_words": sorted({w for p in dragged - said for w in p.split()} - allowed_words),
                 "needed_words": sorted(allowed_words)}
 
-    def __call__(self, video: np.ndarray | None, env: Any, demonstration: Demonstration | None = None) -> list[str]:
-        from pipelines.models.captioner import video_captioning
+    def warm(self) -> None:
+        """Load the model now (once; the loop calls this before its first timed step)."""
+        if getattr(self, "_tool", None) is None:
+            from pipelines.models.captioner import Captioner, VideoCaptioner
 
+            if not self.model.exists():
+                raise FileNotFoundError(f"captioner model {self.model} not found (stage train_captioner)")
+            self._tool = VideoCaptioner(Captioner.from_pretrained(self.model))
+
+    def __call__(self, video: np.ndarray | None, env: Any, demonstration: Demonstration | None = None) -> list[str]:
         if video is None:
             raise ValueError("the learned captioner needs the demonstration video")
-        if not self.model.exists():
-            raise FileNotFoundError(f"captioner model {self.model} not found (stage train_captioner)")
-        return list(video_captioning(video, self.model, self.name_set(env, demonstration)))
+        self.warm()
+        return list(self._tool(video, self.name_set(env, demonstration)))
 
 
 CAPTIONERS = {"ground_truth": GroundTruthCaptioner, "demonstration": DemonstrationCaptioner,
@@ -257,14 +263,22 @@ class LearnedReward:
     def describe(self) -> str:
         return f"learned ({self.model.name}; start and current frame)"
 
+    def warm(self) -> None:
+        """Load the model now (once; the loop calls this before its first timed step)."""
+        if getattr(self, "_net", None) is None:
+            from pipelines.models.reward import RewardModel
+
+            if not self.model.exists():
+                raise FileNotFoundError(f"reward model {self.model} not found (stage train_reward)")
+            self._net = RewardModel.from_pretrained(self.model)
+
     def __call__(self, env: Any, k: int, captions: list[str], start: np.ndarray | None = None) -> float:
         from pipelines.models.reward import sentence_reward
 
-        if not self.model.exists():
-            raise FileNotFoundError(f"reward model {self.model} not found (stage train_reward)")
         if not 0 <= k < len(captions):
             raise ValueError(f"the reward has no sub-instruction {k} (captions 0..{len(captions) - 1})")
-        return float(sentence_reward(start, env.world.render("top"), captions[k], len(captions), self.model))
+        self.warm()
+        return float(sentence_reward(start, env.world.render("top"), captions[k], len(captions), self._net))
 
 
 REWARDS = {"ground_truth": GroundTruthReward, "learned": LearnedReward}

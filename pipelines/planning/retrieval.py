@@ -477,6 +477,12 @@ class Retriever:
         """The instruction's template, or None when the rewriter is off."""
         return self.rewriter.rewrite(instruction) if self.config.use_rewriter else None
 
+    def warm(self) -> None:
+        """Load what the first query would (the sentence model and the codebase's template vectors, when the
+        fine reranker is on), so that a caller timing its queries does not time the load."""
+        if self.config.use_rerank:
+            self._templates()
+
     def _templates(self) -> np.ndarray:
         # Templates get the rewriter's placeholder names only when queries are rewritten,
         # so both sides of the cosine speak the same slot language.
