@@ -82,7 +82,10 @@ model:                                  # pipelines.models.captioner.CaptionerCo
 train:                                  # phase `base` (pipelines.models.training.TrainConfig); max_steps 0 skips it
   max_steps: 1600                       # the budget, in optimizer steps (0.36 s each with 1 thread on this 2-core box).
                                         # 1600, not 1000: with align_sentences, hanoi's pegs right 69% -> 71% of moves
-                                        # and ravens 36.6% -> 42.6% per sub-instruction (2000: pegs 78%, ravens 40.6%)
+                                        # and ravens 36.6% -> 42.6% per sub-instruction (2000: pegs 78%, ravens 40.6%).
+                                        # With split_move's bare-peg tie-break (b2bcd52): 1600 -> multireact_cap 75.3
+                                        # (hanoi 69.3, rope 66.0), 2000 -> 73.0 (hanoi 74.3, rope 54.0; ravens 38.6%):
+                                        # kept at 1600, the difference is within the 20-episode intervals
   max_minutes: 20.0                     # safety cap only (reported when hit)
   batch_size: 16                        # videos per process per step
   lr: 1.0e-3                            # AdamW peak learning rate
