@@ -486,6 +486,12 @@ captioner:
     min_split: 2.0
     relative_positions: true
     align_sentences: true
+    place_words:
+    - left
+    - middle
+    - right
+    place_nouns:
+    - peg
     tokenizer: words
     max_new_tokens: 80
     frame_deltas: true

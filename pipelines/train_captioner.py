@@ -143,9 +143,10 @@ def decode_set(model, store: FrameStore, name: str, episodes: list, batch_size: 
 
 def slot_naming(model, outputs: list, episodes: list, known: dict) -> dict[str, Any]:
     """How often the tower names each sub-goal's objects right in the slot that shows them (texture,
-    shape, both; moved object and base apart): the bound the tags put on the captions."""
+    shape, both; moved object and base apart) and, with ``place_words``, where the moved object went
+    (``moved_place``): the bound the tags and the places put on the captions."""
     from pipelines.models.captioner import select_frames
-    from pipelines.models.demo_clips import subgoal_names, subgoal_transitions
+    from pipelines.models.demo_clips import place_word, subgoal_names, subgoal_transitions
 
     c = model.config
     hits: dict[str, list[float]] = defaultdict(list)
@@ -162,7 +163,10 @@ def slot_naming(model, outputs: list, episodes: list, known: dict) -> dict[str, 
                     if nm[k]:
                         hits[f"{role}_{part}"].append(float(got[k] == nm[k]))
                 if nm[0] and nm[1]:
-                    hits[f"{role}_both"].append(float(got == nm))
+                    hits[f"{role}_both"].append(float(tuple(got[:2]) == tuple(nm)))
+            found = place_word(sub["text"], model.places, c.place_nouns) if model.places else None
+            if found is not None and 2 * t < len(out.names):   # the place the moved object went (left / middle ...)
+                hits["moved_place"].append(float(out.names[2 * t][2] == found[1]))
     return {k: {"accuracy": round(float(np.mean(v)), 4), "n": len(v)} for k, v in sorted(hits.items())}
 
 
@@ -183,7 +187,8 @@ def evaluate_set(model, store: FrameStore, name: str, episodes: list, batch_size
         if known is not None:
             c = model.config
             oracle = [parse_caption(o.text(oracle_slot_names(ep, select_frames(ep.keyframes, c.frames,
-                                                                                pad=c.pad_frames), known)))
+                                                                                pad=c.pad_frames), known,
+                                                             model.places, c.place_nouns)))
                       for o, ep in zip(outputs, episodes, strict=True)]
             m = caption_metrics(oracle, refs)
             extra["oracle_names"] = {k: round(m[k], 4) for k in ("sub_instruction_accuracy", "object_accuracy",
@@ -222,6 +227,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
     from pipelines.datasets.scenes import staged_output, write_json
     from pipelines.models.captioner import (
+        PLACE_POINTER,
         POINTER_WORDS,
         SLOT_MODULES,
         Captioner,
@@ -295,13 +301,15 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     copy = copy_parts(cc.get("copy_suites"))
     known_in = {suite: {h: (known[h] if h in parts else {}) for h in known} for suite, parts in copy.items()} \
         if known is not None else {}
-    targets = [slot_caption_targets(train_eps[ex.episode], ex.subgoals, f, known_in[suites[ex.episode]])
+    targets = [slot_caption_targets(train_eps[ex.episode], ex.subgoals, f, known_in[suites[ex.episode]],
+                                    mcfg.place_words if mcfg.slots else [], mcfg.place_nouns)
                if mcfg.slots and suites[ex.episode] in copy else (list(ex.texts), [])
                for ex, f in zip(examples, example_frames, strict=True)]
     if mcfg.tokenizer == "words":
         tags = [t for names in mcfg.tags.values() for t in names]  # tag words must be in the vocabulary
         tok = build_word_tokenizer([format_caption(ep.texts) for ep in train_eps] + tags
-                                   + [format_caption(t) for t, _ in targets] + list(POINTER_WORDS))
+                                   + [format_caption(t) for t, _ in targets] + list(POINTER_WORDS)
+                                   + ([PLACE_POINTER] if mcfg.slots and mcfg.place_words else []))
     else:
         from transformers import AutoTokenizer
 

@@ -70,6 +70,11 @@ model:                                  # pipelines.models.captioner.CaptionerCo
   align_sentences: true                 # slots: the decoder's state in sentence k also reads transition k's two slots
                                         # (the k-th move; without it hanoi's pegs were written from the language prior:
                                         # one sequence for every video, its training videos' too)
+  place_words: [left, middle, right]    # slots: a place named by its position in a row ("the left peg": a word of
+  place_nouns: [peg]                    # place_words before a noun of place_nouns) is the pointer word [POS]: copied
+                                        # from where the moved slot's object went relative to the span of the video's
+                                        # moves (place_index; words ordered along the image's columns), not generated
+                                        # (hanoi's pegs right in 70% of moves when written by the decoder); [] = off
   tokenizer: words                      # words (case-preserving word level, trained on the training captions) | path / hub id
   max_new_tokens: 80                    # generation limit
   frame_deltas: true                    # join each frame's tower features with their change since the previous frame

@@ -331,6 +331,8 @@ class CaptionerConfig:
     min_split: float = 2.0                     # split_moves: cells between the two groups at which it is a move
     relative_positions: bool = False           # slots only: also embed each slot's place relative to the video's span
     align_sentences: bool = False              # slots only: sentence k reads the slots of key-frame transition k
+    place_words: list[str] = field(default_factory=list)  # slots only (else inert): place words along the columns
+    place_nouns: list[str] = field(default_factory=list)  # ("left", "middle", "right" + "peg"): copied, see PLACE_POINTER
 
     def __post_init__(self) -> None:
         self.image_size = tuple(int(v) for v in self.image_size)  # type: ignore[assignment]
@@ -349,6 +351,10 @@ class CaptionerConfig:
             raise ValueError(f"captioner.change_threshold must be > 0, got {self.change_threshold}")
         if self.min_split <= 0:
             raise ValueError(f"captioner.min_split must be > 0 cells, got {self.min_split}")
+        self.place_words, self.place_nouns = [str(w) for w in self.place_words], [str(w) for w in self.place_nouns]
+        if self.slots and self.place_words and (len(self.place_words) < 2 or not self.place_nouns):
+            raise ValueError("captioner.place_words need at least two words and place_nouns, got "
+                             f"{self.place_words} / {self.place_nouns}")
         bad = sorted(set(self.keyframes) - {"rest_threshold", "min_rest", "motion_threshold", "min_gap", "stride"})
         if bad:
             raise ValueError(f"captioner.keyframes: unknown options {bad}")
@@ -408,6 +414,9 @@ def select_cells(tower: nn.Module, x: torch.Tensor, select: int, pool: int = 1, 
 SLOT_ROLES = ("moved", "base")
 #: pointer words of slot captions: a slot's texture words, its shape words (copied from the tower's tags)
 POINTER_WORDS = ("[TEX]", "[SHP]")
+#: the place pointer (``place_words``): the word of where a slot's object went, read from its column relative to the
+#: span of the video's moves (:func:`place_index`), never generated: "move the small [TEX] disk to the [POS] peg"
+PLACE_POINTER = "[POS]"
 PIXEL_BLOCKS = 2   # pixel signature of a tower cell: mean colour of 2 x 2 sub-blocks (12 channels)
 UNCHANGED = 0.02   # split_move: a cell whose change weight is below this is unchanged (the surroundings)
 
@@ -613,6 +622,23 @@ def relative_buckets(points: torch.Tensor, span: torch.Tensor, grid: tuple[int, 
     rel = (points * scale - span[:, :2].reshape(*shape, 2)) / span[:, 2].reshape(*shape, 1)
     idx = ((rel.clamp(-RELATIVE_MAX, RELATIVE_MAX) + RELATIVE_MAX) / RELATIVE_STEP).round().long()
     return idx.clamp(0, RELATIVE_BUCKETS - 1)
+
+
+def place_index(points: torch.Tensor, span: torch.Tensor, grid: tuple[int, int], n: int) -> torch.Tensor:
+    """Which of ``n`` places along the image's columns each point of ``points`` (B, S, 2) (row, col in [0, 1])
+    is at, relative to the video's ``span`` (B, 3) (:func:`video_span`): the column's offset from the span's
+    centre in half-widths, from -1 (place 0) to +1 (place n - 1), rounded to the nearest place. Three pegs
+    visited by a tower of hanoi fall at -1, 0 and +1: left, middle, right. Measured on the slots of the
+    towers-of-hanoi demos, this is the word the decoder had to learn from the relative-position embeddings
+    (70% of moves right) and could not.
+
+    >>> span = torch.tensor([[1.0, 4.0, 4.0]])
+    >>> place_index(torch.tensor([[[0.5, 0.0], [0.5, 0.55], [0.5, 1.0], [0.5, 0.3]]]), span, (3, 9), 3).tolist()
+    [[0, 1, 2, 1]]
+    """
+    scale = float(max(grid[1] - 1, 1))
+    rel = (points[..., 1] * scale - span[:, 1:2]) / span[:, 2:3]
+    return ((rel.clamp(-1, 1) + 1) / 2 * (n - 1)).round().long().clamp(0, n - 1)
 
 
 class TowerFrameEncoder(nn.Module):
@@ -973,26 +999,29 @@ def name_masks(tags: Mapping[str, Sequence[str]], names: NameSet | None) -> dict
 
 @dataclass
 class SlotCaption:
-    """A slot captioner's output: ``words`` with pointer words ([TEX], [SHP]), ``slots`` (the slot index
-    each pointer word points at, None for other words) and ``names`` (slot -> (texture words, shape words)
-    from the tower's tags). :meth:`text` renders it, with other names (e.g. the simulator's) if given.
+    """A slot captioner's output: ``words`` with pointer words ([TEX], [SHP], [POS]), ``slots`` (the slot
+    index each pointer word points at, None for other words) and ``names`` (slot -> (texture words, shape
+    words[, place word]) from the tower's tags and the slot's place). :meth:`text` renders it, with other
+    names (e.g. the simulator's) if given.
 
-    >>> SlotCaption(["1.", "put", "the", "[TEX]", "[SHP]"], [None, None, None, 2, 2],
-    ...             [("", ""), ("", ""), ("red swirl", "letter A")]).text()
-    '1. put the red swirl letter A'
+    >>> SlotCaption(["1.", "put", "the", "[TEX]", "[SHP]", "to", "the", "[POS]", "peg"], [None] * 3 + [2, 2] + [None] * 2
+    ...             + [2, None], [("", "", ""), ("", "", ""), ("red swirl", "letter A", "left")]).text()
+    '1. put the red swirl letter A to the left peg'
     """
 
     words: list[str]
     slots: list[int | None]
-    names: list[tuple[str, str]]
+    names: list[tuple[str, ...]]
 
-    def text(self, names: Sequence[tuple[str, str]] | None = None) -> str:
+    def text(self, names: Sequence[tuple[str, ...]] | None = None) -> str:
         table = self.names if names is None else names
+        parts = POINTER_WORDS + (PLACE_POINTER,)
         out = []
         for w, s in zip(self.words, self.slots, strict=True):
-            if w in POINTER_WORDS:
-                name = table[s][POINTER_WORDS.index(w)] if s is not None and 0 <= s < len(table) else ""
-                out.append(name)
+            if w in parts:
+                k = parts.index(w)
+                ok = s is not None and 0 <= s < len(table) and k < len(table[s])
+                out.append(table[s][k] if ok else "")
             else:
                 out.append(w)
         return " ".join(x for x in out if x)
@@ -1045,14 +1074,14 @@ class Captioner(nn.Module):
         self.git = git
         self._set_frames(c.frames)
         if c.slots:  # pointer from the text position to a slot token (both at GIT's last layer)
-            missing = [w for w in POINTER_WORDS if w not in tokenizer.get_vocab()]
+            missing = [w for w in self.pointer_words if w not in tokenizer.get_vocab()]
             if missing:
                 raise ValueError(f"captioner.slots: the tokenizer lacks the pointer words {missing}")
             if sorted(c.tags) != ["shape", "texture"]:
                 raise ValueError(f"captioner.slots need the texture and shape tags, got {sorted(c.tags)}")
             h = git.config.hidden_size
             self.pointer = nn.ModuleDict({"query": nn.Linear(h, h), "key": nn.Linear(h, h)})
-            self.pointer_ids = [tokenizer.convert_tokens_to_ids(w) for w in POINTER_WORDS]
+            self.pointer_ids = [tokenizer.convert_tokens_to_ids(w) for w in self.pointer_words]
             if c.align_sentences:  # text hidden += W [moved slot, base slot] of the transition its sentence is on
                 self.sentence_align = nn.Linear(2 * h, h)
                 nn.init.zeros_(self.sentence_align.weight)
@@ -1064,6 +1093,16 @@ class Captioner(nn.Module):
             self.register_buffer("std", torch.tensor(CLIP_STD).view(1, 1, 3, 1, 1), persistent=False)
 
     # -- pieces
+    @property
+    def pointer_words(self) -> tuple[str, ...]:
+        """The pointer words this model writes: [TEX], [SHP] and, with ``place_words``, [POS]."""
+        return POINTER_WORDS + ((PLACE_POINTER,) if self.places else ())
+
+    @property
+    def places(self) -> list[str]:
+        """The place words a slot can be named by (``place_words``; none without slots)."""
+        return list(self.config.place_words) if self.config.slots else []
+
     def _set_frames(self, k: int) -> None:
         """GIT counts image tokens from its CLIP config (loss offset, cache mask): set ours for ``k`` frames."""
         if not 1 <= k <= self.config.frames:
@@ -1146,11 +1185,16 @@ class Captioner(nn.Module):
                    evidence: list[dict[str, torch.Tensor]] | None = None) -> dict[str, torch.Tensor]:
         """Per video the 2 K slots (frame k's moved object, its base: index 2 k + role): ``mass`` (B, 2K),
         ``valid`` (B, 2K) (something changed there), ``texture`` / ``shape`` (B, 2K) argmax class, over
-        the classes ``names`` allows (every class when None); ``evidence``: the frames' slot evidence
-        when already computed."""
+        the classes ``names`` allows (every class when None), with ``place_words`` ``place`` (B, 2K) the index
+        of the place word of where the slot's object is now (:func:`place_index`); ``evidence``: the frames'
+        slot evidence when already computed."""
         ev = evidence if evidence is not None else self.frame_encoder.video_evidence(pixel_values)
         mass = torch.stack([e["mass"] for e in ev], 1).flatten(1)
         out = {"mass": mass, "valid": mass > 0.5}
+        if self.places:  # where each slot's object is now, among the place words
+            enc = self.frame_encoder
+            pts = torch.stack([e["points"][:, :, 1] for e in ev], 1).flatten(1, 2)            # (B, 2K, 2)
+            out["place"] = place_index(pts, enc.video_span(ev), enc.grid, len(self.places))
         masks = self.name_masks(names)
         for h in ("texture", "shape"):
             probs = torch.stack([e["probs"][h] for e in ev], 1).flatten(1, 2)
@@ -1276,6 +1320,7 @@ class Captioner(nn.Module):
                 break
         self.train(was_training)
         tex, shp = self.config.tags["texture"], self.config.tags["shape"]
+        places = self.places
         out = []
         for i in range(b):
             words, slots = [], []
@@ -1284,7 +1329,8 @@ class Captioner(nn.Module):
                     break
                 words.append(tok.convert_ids_to_tokens(t))
                 slots.append(p if p >= 0 else None)
-            names = [(tex[int(a)], shp[int(c)]) for a, c in zip(table["texture"][i], table["shape"][i], strict=True)]
+            names = [(tex[int(a)], shp[int(c)], places[int(table["place"][i, j])] if places else "")
+                     for j, (a, c) in enumerate(zip(table["texture"][i], table["shape"][i], strict=True))]
             out.append(SlotCaption(words, slots, names))
         return out
 

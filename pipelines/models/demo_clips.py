@@ -530,6 +530,23 @@ def renamable_classes(vision_dir: str | Path, head: str, episodes: Sequence[Demo
 
 # ------------------------------------------------------------------------------ slot captions
 POINTER_TEX, POINTER_SHP = "[TEX]", "[SHP]"   # = pipelines.models.captioner.POINTER_WORDS
+POINTER_POS = "[POS]"                          # = pipelines.models.captioner.PLACE_POINTER
+
+
+def place_word(text: str, place_words: Sequence[str], place_nouns: Sequence[str]) -> tuple[int, str] | None:
+    """(word position, word) of the first place word of ``place_words`` followed by a noun of
+    ``place_nouns`` in ``text`` ("to the left peg" -> left), or None.
+
+    >>> place_word("move the small red disk to the left peg", ["left", "middle", "right"], ["peg"])
+    (7, 'left')
+    >>> place_word("the disk is left of the peg", ["left", "middle", "right"], ["peg"]) is None
+    True
+    """
+    words = text.split()
+    for i, w in enumerate(words[:-1]):
+        if w in place_words and words[i + 1] in place_nouns:
+            return i, w
+    return None
 
 
 def subgoal_transitions(frames: Sequence[int], ends: Sequence[int]) -> list[int]:
@@ -558,21 +575,27 @@ def _find(words: list[str], phrase: list[str], used: set[int]) -> int:
     return -1
 
 
-def delexicalize(text: str, names: Sequence[tuple[str, str] | None], slots: Sequence[int]
-                 ) -> tuple[str, list[int]]:
+def delexicalize(text: str, names: Sequence[tuple[str, str] | None], slots: Sequence[int],
+                 place_words: Sequence[str] = (), place_nouns: Sequence[str] = ()) -> tuple[str, list[int]]:
     """``text`` with the names of the objects it refers to replaced by pointer words, and their slots.
 
     ``names[r]``: (texture words, shape words) of the sub-goal's object of role r (0 moved, 1 base) as
     the tower's tags name them ("" for a part the tower has no class for; None: no such object);
     ``slots[r]``: that object's slot index. Full names are replaced first ("blue swirl L-shaped
     block" -> "[TEX] [SHP]"), then a lone texture ("the small red disk" -> "the small [TEX] disk").
-    Returns (text, the slot of every pointer word in order).
+    With ``place_words`` (ordered as they run along the image's columns, e.g. left, middle, right) a place
+    word followed by one of ``place_nouns`` ("the left peg") becomes the place pointer ``[POS]`` on the
+    moved object's slot: the word is read from where that object went, relative to the span of the video's
+    moves, not generated. Returns (text, the slot of every pointer word in order).
 
     >>> delexicalize("put the red swirl letter A into the blue bowl", [("red swirl", "letter A"), ("blue", "bowl")],
     ...              [2, 3])
     ('put the [TEX] [SHP] into the [TEX] [SHP]', [2, 2, 3, 3])
     >>> delexicalize("move the small red disk to the left peg", [("red", ""), None], [4, 5])
     ('move the small [TEX] disk to the left peg', [4])
+    >>> delexicalize("move the small red disk to the left peg", [("red", ""), None], [4, 5], ["left", "right"],
+    ...              ["peg"])
+    ('move the small [TEX] disk to the [POS] peg', [4, 4])
     """
     words = text.split()
     used: set[int] = set()
@@ -597,6 +620,9 @@ def delexicalize(text: str, names: Sequence[tuple[str, str] | None], slots: Sequ
         if i >= 0:
             marks[i], slot_at[i] = (len(tw), POINTER_TEX), slots[r]
             used |= set(range(i, i + len(tw)))
+    found = place_word(text, place_words, place_nouns) if place_words else None
+    if found is not None and found[0] not in used:   # where the moved object went
+        marks[found[0]], slot_at[found[0]] = (1, POINTER_POS), slots[0]
     out, ptr, i = [], [], 0
     while i < len(words):
         if i in marks:
@@ -636,9 +662,11 @@ def subgoal_names(ep: DemoEpisode, sub: dict[str, Any], known: dict[str, dict[st
 
 
 def slot_caption_targets(ep: DemoEpisode, subgoals: Sequence[int], frames: Sequence[int],
-                         known: dict[str, dict[str, str]]) -> tuple[list[str], list[int]]:
+                         known: dict[str, dict[str, str]], place_words: Sequence[str] = (),
+                         place_nouns: Sequence[str] = ()) -> tuple[list[str], list[int]]:
     """Delexicalised sub-instructions of ``subgoals`` of ``ep`` read from ``frames`` (the selected key
-    frames) and the slot of each pointer word (slot 2 t + role of key-frame transition t).
+    frames) and the slot of each pointer word (slot 2 t + role of key-frame transition t); place words
+    as :func:`delexicalize` makes them pointers.
 
     A name the sentence gives beyond its moved object and base points at the moved slot of the latest
     earlier transition that moved that object ("put the brown block on the red and cyan blocks": red and
@@ -650,21 +678,24 @@ def slot_caption_targets(ep: DemoEpisode, subgoals: Sequence[int], frames: Seque
     for i, (s, t) in enumerate(zip(subs, ts, strict=True)):
         earlier = [(names[j][0], 2 * ts[j]) for j in range(i - 1, -1, -1) if names[j][0] is not None and ts[j] != t]
         text, p = delexicalize(s["text"], [*names[i], *(n for n, _ in earlier)],
-                               [2 * t, 2 * t + 1, *(slot for _, slot in earlier)])
+                               [2 * t, 2 * t + 1, *(slot for _, slot in earlier)], place_words, place_nouns)
         texts.append(text)
         ptrs += p
     return texts, ptrs
 
 
-def oracle_slot_names(ep: DemoEpisode, frames: Sequence[int], known: dict[str, dict[str, str]]
-                      ) -> list[tuple[str, str]]:
-    """Slot -> (texture words, shape words) from the labels (what perfect tags on the right object would
-    say): slot 2 t + r names the role-r object of the last sub-goal that key-frame transition t shows."""
+def oracle_slot_names(ep: DemoEpisode, frames: Sequence[int], known: dict[str, dict[str, str]],
+                      place_words: Sequence[str] = (), place_nouns: Sequence[str] = ()
+                      ) -> list[tuple[str, str, str]]:
+    """Slot -> (texture words, shape words, place word) from the labels (what perfect tags on the right
+    object would say): slot 2 t + r names the role-r object of the last sub-goal that key-frame transition
+    t shows; the moved slot's place word is the one its sub-goal names (:func:`place_word`; "" if none)."""
     subs = ep.sub_instructions
     ts = subgoal_transitions(frames, [int(s["end"]) - 1 for s in subs])
-    out = [("", "")] * (2 * len(frames))
+    out = [("", "", "")] * (2 * len(frames))
     for s, t in zip(subs, ts, strict=True):
+        found = place_word(s["text"], place_words, place_nouns) if place_words else None
         for r, nm in enumerate(subgoal_names(ep, s, known)):
             if nm is not None:
-                out[2 * t + r] = nm
+                out[2 * t + r] = (*nm, found[1] if found is not None and r == 0 else "")
     return out

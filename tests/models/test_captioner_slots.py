@@ -12,6 +12,7 @@ import torch
 from torch import nn
 
 from pipelines.models.captioner import (
+    PLACE_POINTER,
     POINTER_WORDS,
     Captioner,
     CaptionerConfig,
@@ -20,6 +21,7 @@ from pipelines.models.captioner import (
     build_word_tokenizer,
     format_caption,
     pixel_signature,
+    place_index,
     relative_buckets,
     slot_evidence,
     split_move,
@@ -30,6 +32,7 @@ from pipelines.models.demo_clips import (
     DemoEpisode,
     delexicalize,
     oracle_slot_names,
+    place_word,
     slot_caption_targets,
     subgoal_transitions,
 )
@@ -259,7 +262,7 @@ def test_transitions_delexicalisation_and_oracle_names_follow_the_labels():
     assert texts == ["put the [TEX] [SHP] into the [TEX] [SHP]", "move the small [TEX] disk to the left peg"]
     assert ptrs == [2, 2, 3, 3, 4]                            # slot 2 t + role
     names = oracle_slot_names(ep, ep.keyframes, known)
-    assert names[2] == ("red", "block") and names[3] == ("blue swirl", "bowl") and names[4] == ("red", "")
+    assert names[2] == ("red", "block", "") and names[3] == ("blue swirl", "bowl", "") and names[4] == ("red", "", "")
     words = format_caption(texts).split()
     cap = SlotCaption(words, [None] * len(words), names)
     it = iter(ptrs)
@@ -405,6 +408,9 @@ def test_train_captioner_stage_with_slots_on_two_suites(tiny_demos, tmp_path):  
     assert meta["captioner"]["slots"] and set(meta["captioner"]["tags"]) == {"texture", "shape"}
     back = Captioner.from_pretrained(tmp_path / "captioner")
     assert "[TEX]" in back.tokenizer.get_vocab() and hasattr(back, "pointer")
+    # the default profile's place pointer travels with the saved model
+    assert back.config.place_words == ["left", "middle", "right"] and PLACE_POINTER in back.tokenizer.get_vocab()
+    assert len(back.pointer_ids) == 3
 
 
 def test_copy_suites_name_the_parts_copied_per_suite():
@@ -445,3 +451,106 @@ def test_constrained_naming_picks_the_likeliest_allowed_name_and_bans_words():
     assert "into" not in banned.words and banned.words[:3] == free.words[:3]
     unwritable = m.decode_slots(pv, names={"banned_words": ["into"], "needed_words": ["hexagon"]})[0]
     assert unwritable.words == free.words                         # it could not write the allowed name anyway
+
+
+PLACES = ["left", "middle", "right"]
+
+
+def test_place_words_become_a_pointer_on_the_moved_slot_and_the_labels_give_the_reference_back():
+    objs = [{"description": "red disk", "shape": "disk", "texture": "red"},
+            {"description": "blue disk", "shape": "disk", "texture": "blue"}]
+    subs = [{"text": "move the small red disk to the right peg", "objects": ["red disk"], "end": 11},
+            {"text": "move the large blue disk to the middle peg", "objects": ["blue disk"], "end": 21}]
+    ep = DemoEpisode(0, "towers_of_hanoi", "seen", 0, 22, subs, [0, 10, 20], objects=objs)
+    known = {"texture": {"red": "red", "blue": "blue"}, "shape": {}}
+    texts, ptrs = slot_caption_targets(ep, [0, 1], ep.keyframes, known, PLACES, ["peg"])
+    assert texts == ["move the small [TEX] disk to the [POS] peg", "move the large [TEX] disk to the [POS] peg"]
+    assert ptrs == [2, 2, 4, 4]                               # the place points at the moved object's slot
+    names = oracle_slot_names(ep, ep.keyframes, known, PLACES, ["peg"])
+    assert names[2] == ("red", "", "right") and names[4] == ("blue", "", "middle")
+    words = format_caption(texts).split()
+    it = iter(ptrs)
+    cap = SlotCaption(words, [next(it) if w in (*POINTER_WORDS, PLACE_POINTER) else None for w in words], names)
+    assert cap.text() == format_caption(ep.texts)
+    # only a place word before a place noun: "left of", "the right side", other nouns stay words
+    assert place_word("put the block left of the peg", PLACES, ["peg"]) is None
+    assert delexicalize("sweep the dice into the left zone", [None, None], [2, 3], PLACES, ["peg"]) == (
+        "sweep the dice into the left zone", [])
+    # without place words nothing changes; a model without [POS] renders it as nothing, never crashes
+    assert slot_caption_targets(ep, [0], ep.keyframes, known)[0] == ["move the small [TEX] disk to the right peg"]
+    assert SlotCaption(["to", "the", PLACE_POINTER, "peg"], [None, None, 2, None], [("", "")] * 3).text() == \
+        "to the peg"
+
+
+def test_place_index_reads_the_place_relative_to_the_span_of_the_videos_moves():
+    """The same three pegs anywhere on the table (and a stand twice as wide) give left, middle, right."""
+    grid = (11, 21)
+    for cols in ((0.1, 0.2, 0.3), (0.6, 0.7, 0.8), (0.2, 0.4, 0.6)):
+        pts = torch.tensor([[[0.5, c] for c in cols]])
+        span = video_span(pts, torch.ones(1, 3, dtype=torch.bool), grid)
+        assert place_index(pts, span, grid, 3).tolist() == [[0, 1, 2]]
+        # a point a little off a peg keeps its word; one far outside the span is clipped to the end
+        off = torch.tensor([[[0.5, cols[1] + 0.02], [0.5, 0.99]]])
+        assert place_index(off, span, grid, 3)[0, 0].item() == 1
+    assert place_index(torch.tensor([[[0.5, 0.95]]]), span, grid, 2).tolist() == [[1]]
+
+
+def _moves_video(paths: list[list[int]]) -> torch.Tensor:
+    """(B, K, 2 dim + 25, gh, gw) inputs of a one-hot red block (rows 1-2) moved to the columns of each path."""
+    gh, gw = OneHotTower.grid
+    videos = []
+    for path in paths:
+        frames, prev = [], None
+        for col in path:
+            f = torch.zeros(5, gh, gw)
+            f[:, 1, col] = f[:, 2, col] = _cell(1, 1)
+            frames.append(_frame_input(f, f, []) if prev is None else
+                          _frame_input(prev[0], f, [(r, c) for r in (1, 2) for c in (prev[1], col)]))
+            prev = (f, col)
+        videos.append(torch.cat(frames))
+    return torch.stack(videos)
+
+
+def test_a_slot_captioner_copies_the_place_word_from_where_the_object_went():
+    """Two videos, one caption template: the place word must come from each video's geometry, which a
+    decoder writing words could only guess (it sees the same tokens for both)."""
+    cfg = CaptionerConfig(frames=4, image_size=IMAGE, vision_source="scratch", select_cells=4, pool=1, cell_dim=8,
+                          git=TINY_GIT, max_new_tokens=24, tags=TAGS, slots=True, split_moves=True,
+                          place_words=PLACES, place_nouns=["peg"])
+    caption = "1. move the [TEX] [SHP] to the [POS] peg 2. move it to the [POS] peg"
+    tok = build_word_tokenizer([caption] + TAGS["texture"] + TAGS["shape"] + list(POINTER_WORDS) + [PLACE_POINTER])
+    torch.manual_seed(0)
+    m = Captioner(cfg, tok, tower=OneHotTower())
+    assert m.pointer_words == (*POINTER_WORDS, PLACE_POINTER) and len(m.pointer_ids) == 3
+    pv = _moves_video([[0, 5, 2, 0], [5, 1, 3, 5]])             # right, middle, left | left, middle, right
+    place = m.slot_table(pv)["place"]
+    assert place[:, [2, 4, 6]].tolist() == [[2, 1, 0], [0, 1, 2]]
+    enc = m.encode_texts([caption] * 2)
+    labels = torch.full_like(enc["input_ids"], -100)
+    labels[torch.isin(enc["input_ids"], torch.tensor(m.pointer_ids))] = torch.tensor([2, 2, 2, 4] * 2)
+    batch = {"pixel_values": pv, "pointer_labels": labels, **enc}
+    opt = torch.optim.AdamW([p for p in m.parameters() if p.requires_grad], lr=3e-3)
+    for _ in range(60):
+        loss, parts = m.loss(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    m.eval()
+    got = m.generate(pv)
+    assert got == ["1. move the red block to the right peg 2. move it to the middle peg",
+                   "1. move the red block to the left peg 2. move it to the middle peg"], got
+    back = CaptionerConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))     # as config.json keeps it
+    assert back.place_words == PLACES and back.place_nouns == ["peg"]
+
+
+def test_place_words_are_validated_and_need_their_pointer_in_the_vocabulary():
+    assert CaptionerConfig(slots=False, place_words=["left"]).place_words == ["left"]   # inert without slots
+    for bad in ({"place_words": ["left"]}, {"place_nouns": []}):
+        kw = {"slots": True, "select_cells": 4, "place_words": PLACES, "place_nouns": ["peg"], **bad}
+        with pytest.raises(ValueError, match="place_words"):
+            CaptionerConfig(**kw)
+    cfg = CaptionerConfig(frames=2, image_size=IMAGE, vision_source="scratch", select_cells=4, pool=1, cell_dim=8,
+                          git=TINY_GIT, tags=TAGS, slots=True, place_words=PLACES, place_nouns=["peg"])
+    with pytest.raises(ValueError, match=r"\[POS\]"):
+        Captioner(cfg, build_word_tokenizer(["a"] + TAGS["texture"] + TAGS["shape"] + list(POINTER_WORDS)),
+                  tower=OneHotTower())
