@@ -170,6 +170,28 @@ def slot_naming(model, outputs: list, episodes: list, known: dict) -> dict[str, 
     return {k: {"accuracy": round(float(np.mean(v)), 4), "n": len(v)} for k, v in sorted(hits.items())}
 
 
+def place_accuracy(preds: list[list[str]], refs: list[list[str]], places: list[str], nouns: list[str]
+                   ) -> dict[str, Any] | None:
+    """Of the reference sub-instructions that name a place ("to the left peg": :func:`place_word`), the share
+    whose predicted sentence at the same position names the same place (None when no reference names one).
+
+    >>> place_accuracy([["move it to the left peg", "move it to the left peg"]],
+    ...                [["move it to the left peg", "move it to the right peg", "rotate it"]],
+    ...                ["left", "right"], ["peg"])
+    {'accuracy': 0.5, 'n': 2}
+    """
+    from pipelines.models.demo_clips import place_word
+
+    hits = []
+    for pred, ref in zip(preds, refs, strict=True):
+        for i, r in enumerate(ref):
+            want = place_word(r, places, nouns)
+            if want is not None:
+                got = place_word(pred[i], places, nouns) if i < len(pred) else None
+                hits.append(float(got is not None and got[1] == want[1]))
+    return {"accuracy": round(float(np.mean(hits)), 4), "n": len(hits)} if hits else None
+
+
 def evaluate_set(model, store: FrameStore, name: str, episodes: list, batch_size: int,
                  samples: int = 0, known: dict | None = None) -> dict[str, Any]:
     """Caption metrics of one set, overall and per task (+ a few samples). With a slot model and the
@@ -198,6 +220,10 @@ def evaluate_set(model, store: FrameStore, name: str, episodes: list, batch_size
         preds = outputs
     res: dict[str, Any] = {k: (round(v, 4) if isinstance(v, float) else v)
                            for k, v in caption_metrics(preds, refs).items()}
+    places = getattr(model, "places", [])
+    acc = place_accuracy(preds, refs, places, list(model.config.place_nouns)) if places else None
+    if acc is not None:   # the place words right (towers of hanoi's pegs), whatever the rest of the sentence says
+        extra["place_accuracy"] = acc
     res.update(extra)
     by_task: dict[str, list[int]] = defaultdict(list)
     for i, ep in enumerate(episodes):
@@ -205,6 +231,10 @@ def evaluate_set(model, store: FrameStore, name: str, episodes: list, batch_size
     res["per_task"] = {t: {k: (round(v, 4) if isinstance(v, float) else v) for k, v in
                            caption_metrics([preds[i] for i in ix], [refs[i] for i in ix]).items()}
                        for t, ix in sorted(by_task.items())}
+    for t, ix in sorted(by_task.items()) if places else ():
+        acc = place_accuracy([preds[i] for i in ix], [refs[i] for i in ix], places, list(model.config.place_nouns))
+        if acc is not None:
+            res["per_task"][t]["place_accuracy"] = acc
     if samples:
         res["samples"] = [{"task": episodes[i].task, "seed": episodes[i].seed, "reference": refs[i],
                            "predicted": preds[i]} for i in range(min(samples, len(episodes)))]
