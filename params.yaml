@@ -518,7 +518,7 @@ captioner:
     keep_checkpoints: 2
     resume: true
     progress: true
-    threads: 1
+    threads: 2
   lora:
     enabled: true
     r: 8
@@ -551,7 +551,7 @@ captioner:
       keep_checkpoints: 2
       resume: true
       progress: true
-      threads: 1
+      threads: 2
 reward:
   demos_dir: data/demos/lerobot
   heldout_dir: data/demos_heldout/lerobot
@@ -630,7 +630,7 @@ reward:
     keep_checkpoints: 2
     resume: true
     progress: true
-    threads: 1
+    threads: 2
   lora:
     enabled: false
     r: 8
@@ -660,7 +660,7 @@ reward:
       keep_checkpoints: 2
       resume: true
       progress: true
-      threads: 1
+      threads: 2
 actor:
   demos_dir: data/demos_ravens/lerobot
   repo_id: local/ravens_demos

@@ -106,8 +106,10 @@ train:                                  # phase `base` (pipelines.models.trainin
   keep_checkpoints: 2
   resume: true
   progress: true
-  threads: 1                            # torch threads per process: 1 measured faster than 2 on the shared 2-core box
-                                        # (small matrices; 2 threads spin under load)
+  threads: 2                            # torch threads per process. On a quiet 2-core machine 2 threads train 1.6x faster
+                                        # (pipelines.models.bench_multireact, 2026-12-18, real tower, slots: captioner 31.1
+                                        # -> 51.9 samples/s at 8 frames, reward 205 -> 330); 1 had been measured faster on
+                                        # the shared box under outside load (OMP_WAIT_POLICY=PASSIVE keeps 2 from spinning)
 lora:                                   # phase `lora`: peft LoRA on the text decoder's attention
   enabled: true
   r: 8                                  # LoRA rank
@@ -134,4 +136,4 @@ lora:                                   # phase `lora`: peft LoRA on the text de
     keep_checkpoints: 2
     resume: true
     progress: true
-    threads: 1
+    threads: 2

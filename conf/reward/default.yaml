@@ -83,7 +83,10 @@ train:                                  # pipelines.models.training.TrainConfig;
   keep_checkpoints: 2
   resume: true
   progress: true
-  threads: 1                            # torch threads per process: 1 measured faster than 2 on the shared 2-core box
+  threads: 2                            # torch threads per process. On a quiet 2-core machine 2 threads train 1.6x faster
+                                        # (pipelines.models.bench_multireact, 2026-12-18, real tower, slots: captioner 31.1
+                                        # -> 51.9 samples/s at 8 frames, reward 205 -> 330); 1 had been measured faster on
+                                        # the shared box under outside load (OMP_WAIT_POLICY=PASSIVE keeps 2 from spinning)
 lora:                                   # peft LoRA on CLIP's attention (paper profile); off by default
   enabled: false
   r: 8                                  # LoRA rank
@@ -108,4 +111,4 @@ lora:                                   # peft LoRA on CLIP's attention (paper p
     keep_checkpoints: 2
     resume: true
     progress: true
-    threads: 1
+    threads: 2

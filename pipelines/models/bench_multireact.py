@@ -104,6 +104,8 @@ def _timed_steps(model, batch_fn, steps: int) -> float:
 def bench_captioner(steps: int = 5, repeats: int = 5, tiny: bool = False) -> dict[str, Any]:
     """Captioner training samples/s (3 and the maximum of key frames) and video_captioning latency."""
     from pipelines.models.captioner import (
+        PLACE_POINTER,
+        POINTER_WORDS,
         Captioner,
         CaptionerConfig,
         build_word_tokenizer,
@@ -118,20 +120,37 @@ def bench_captioner(steps: int = 5, repeats: int = 5, tiny: bool = False) -> dic
         model = Captioner.from_pretrained(saved)
     else:
         mc = dict(g["model"], **(dict(TINY, git=TINY_GIT, max_new_tokens=8) if tiny else {}))
-        if not tiny and not (ROOT / mc["vision_source"] / "config.json").exists():
+        tower = ROOT / mc["vision_source"] / "config.json"
+        if not tiny and not tower.exists():
             mc.update(vision_source="scratch", vision={})
+        elif not tiny and not mc.get("tags"):   # the stage names the tower's classes as its demos say them
+            classes = json.loads(tower.read_text()).get("classes", {})
+            mc["tags"] = {h: ["" if i == 0 else n.replace("_", " ") for i, n in enumerate(classes[h])]
+                          for h in g.get("tag_heads") or [] if h in classes}
         if not mc.get("tags"):   # object slots copy tag words: without trained tags, no slots
             mc["slots"] = False
-        model = Captioner(CaptionerConfig(**mc), build_word_tokenizer(["put the red block into the blue bowl"]),
-                          root=ROOT)
+        words = [w for names in (mc.get("tags") or {}).values() for w in names]
+        model = Captioner(CaptionerConfig(**mc), build_word_tokenizer(
+            ["put the red block into the blue bowl to the peg", *words, *POINTER_WORDS, PLACE_POINTER]), root=ROOT)
     bs = int(g["train"]["batch_size"])
-    caption = format_caption(["put the red swirl block into the blue bowl", "rotate the green letter A 90 degrees"])
+    if model.config.slots:   # pointer words and their slots, as the stage's targets have them
+        caption = format_caption(["put the [TEX] [SHP] into the [TEX] [SHP]", "move the [TEX] [SHP] to the "
+                                  + ("[POS]" if model.places else "left") + " peg"])
+    else:
+        caption = format_caption(["put the red swirl block into the blue bowl", "rotate the green letter A 90 degrees"])
     h, w = model.config.image_size
 
     def batch_of(k: int):
         def make():
             feats = model.frame_features(torch.rand(bs, k, 3, h, w))
-            return {"pixel_values": model.video_inputs(feats), **model.encode_texts([caption] * bs)}
+            batch = {"pixel_values": model.video_inputs(feats), **model.encode_texts([caption] * bs)}
+            if model.config.slots:
+                ptr = torch.isin(batch["input_ids"], torch.tensor(model.pointer_ids))
+                labels = torch.full_like(batch["input_ids"], -100)
+                slots = [2, 2, 3, 3, 2 * (k - 1), 2 * (k - 1)] + ([2 * (k - 1)] if model.places else [])
+                labels[ptr] = torch.tensor(slots * bs)
+                batch["pointer_labels"] = labels
+            return batch
         return make
 
     k_max = model.config.frames
@@ -166,7 +185,7 @@ def bench_reward(steps: int = 5, repeats: int = 5, tiny: bool = False) -> dict[s
                                  if tiny else {}))
         if not tiny and not (ROOT / mc["vision_source"] / "config.json").exists():
             mc.update(vision_source="scratch", vision={})
-        if not mc.get("tags"):   # object slots copy tag words: without trained tags, no slots
+        if not mc.get("tags") and "slots" in RewardConfig.__dataclass_fields__:   # no trained tags, no slots
             mc["slots"] = False
         cfg = RewardConfig(**mc)
         model = RewardModel(cfg, build_tokenizer(cfg, [sentence, "not"]), root=ROOT)
