@@ -419,7 +419,6 @@ POINTER_WORDS = ("[TEX]", "[SHP]")
 PLACE_POINTER = "[POS]"
 PIXEL_BLOCKS = 2   # pixel signature of a tower cell: mean colour of 2 x 2 sub-blocks (12 channels)
 UNCHANGED = 0.02   # split_move: a cell whose change weight is below this is unchanged (the surroundings)
-STRONG_CHANGE = 0.5  # split_move: cells changed at least this share of the most changed cell are the move's
 
 
 def pixel_signature(images: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
@@ -430,8 +429,8 @@ def pixel_signature(images: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor
     return F.pixel_unshuffle(x, PIXEL_BLOCKS)
 
 
-def split_move(w: torch.Tensor, grid: tuple[int, int], col_a: torch.Tensor, col_b: torch.Tensor, iters: int = 8,
-               strong: float = STRONG_CHANGE) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def split_move(w: torch.Tensor, grid: tuple[int, int], col_a: torch.Tensor, col_b: torch.Tensor, iters: int = 8
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Split the changed cells of a pick-and-place into where the object left and where it arrived.
 
     ``w`` (B, N) how much each cell of the (gh, gw) ``grid`` changed, ``col_a`` / ``col_b`` (B, N, 3) the
@@ -445,11 +444,6 @@ def split_move(w: torch.Tensor, grid: tuple[int, int], col_a: torch.Tensor, col_
     is compared with its nearest *unchanged* cell (``w`` below ``UNCHANGED``), and the source is the
     group that came closer to them (measured on 20 towers-of-hanoi demos: the large disk's bare-peg to
     bare-peg move was right in 8 of 20 on colour alone, 20 of 20 with both; all moves 91% -> 99%).
-    Only the cells changed at least ``strong`` times as much as the most changed one take part (the rest
-    count as unchanged): a faint change over a wide area (the peg stand nudged when a disk lands) otherwise
-    outweighs a small low-contrast disk and the cut falls inside it. Measured on the 60 towers-of-hanoi demos
-    (420 moves), the moved slot's place (:func:`place_index`) was the labels' peg in 86.2% of moves on every
-    changed cell, 99.5% with ``strong`` 0.5 (99.8% at 0.3, 100% at 0.7).
     Returns (source weights (B, N), destination weights (B, N), the distance between the two groups'
     centroids in cells (B,)); a rotation in place gives two halves of one blob, a small distance.
 
@@ -461,7 +455,6 @@ def split_move(w: torch.Tensor, grid: tuple[int, int], col_a: torch.Tensor, col_
     ([[1]], [[6]], 5.0)
     """
     gh, gw = grid
-    w = w * (w >= strong * w.amax(-1, keepdim=True)).float()                # the move's own cells
     rows = torch.arange(gh, device=w.device).repeat_interleave(gw).float()
     cols = torch.arange(gw, device=w.device).repeat(gh).float()
     pos = torch.stack([rows, cols], -1)                                     # (N, 2) in cells

@@ -188,24 +188,6 @@ def test_split_move_breaks_the_bare_peg_tie_by_what_looks_like_the_surroundings_
     assert torch.isfinite(src).all() and torch.isfinite(dst).all()
 
 
-def test_split_move_cuts_between_the_strongly_changed_cells_not_inside_a_faint_wide_change():
-    """A small low-contrast disk moves from cell 2 to cell 5 while the whole stand (cells 0-19) changes a
-    little: on every changed cell the cut falls near the faint area's middle, with both places on one side."""
-    table, disk = torch.tensor([0.5, 0.5, 0.45]), torch.tensor([0.45, 0.47, 0.45])
-    w = torch.full((1, 20), 0.15)
-    w[0, [2, 5]] = 1.0
-    col_a, col_b = table.repeat(1, 20, 1), table.repeat(1, 20, 1)
-    col_a[0, 2] = col_b[0, 5] = disk
-    pos = torch.arange(20.0)
-    for strong, src_at, dst_at in ((0.5, 2.0, 5.0), (0.0, None, None)):
-        src, dst, sep = split_move(w, (1, 20), col_a, col_b, strong=strong)
-        c_src, c_dst = float((src[0] * pos).sum() / src[0].sum()), float((dst[0] * pos).sum() / dst[0].sum())
-        if src_at is not None:
-            assert (c_src, c_dst) == pytest.approx((src_at, dst_at)) and float(sep[0]) == pytest.approx(3.0)
-        else:   # the old behaviour: neither group is a place the disk was
-            assert min(abs(c - 5.0) for c in (c_src, c_dst)) > 1.0
-
-
 def test_relative_positions_name_places_by_the_span_of_the_video_not_the_table():
     """Three pegs visited anywhere on the table fall in the buckets of -1, 0 and +1 of their video's span."""
     for shift in (0.0, 0.3):
