@@ -1,8 +1,8 @@
 # Stage `train_captioner` (pipelines/train_captioner.py): MultiReAct's video captioner, GIT over key frames of
 # a demonstration video + learned temporal embedding, generating "1. <sub-instruction> 2. ...".
 # Default profile: small GIT built from config on the frozen pretrained tower (models/vision); phase `base`
-# trains it, phase `lora` adapts it with LoRA on attention. Budget: 1,600 + 150 steps, about 10.5 min on 1 thread
-# (the whole stage: about 12 min on this 2-core machine, the frame cache included).
+# trains it, phase `lora` adapts it with LoRA on attention. Budget: 1,600 + 150 steps, 6.4 + 0.6 min on 2 threads
+# (the whole stage 8.5 min on this 2-core machine, the frame cache and the evaluation included; 12.7 on 1 thread).
 # Paper profile overrides (conf/experiment/paper.yaml):
 #   captioner.model.git_source: microsoft/git-base-vatex   (or a local copy), captioner.model.vision_source: git,
 #   captioner.model.tokenizer: microsoft/git-base-vatex, captioner.model.frames: 6, captioner.train.max_steps: 0
@@ -85,7 +85,7 @@ model:                                  # pipelines.models.captioner.CaptionerCo
     motion_threshold: 1.0               # the first difference above this starts the first action
     min_gap: 8                          # frames between two key frames at least
 train:                                  # phase `base` (pipelines.models.training.TrainConfig); max_steps 0 skips it
-  max_steps: 1600                       # the budget, in optimizer steps (0.36 s each with 1 thread on this 2-core box).
+  max_steps: 1600                       # the budget, in optimizer steps (0.24 s each on 2 threads on this 2-core box).
                                         # 1600, not 1000: with align_sentences, hanoi's pegs right 69% -> 71% of moves
                                         # and ravens 36.6% -> 42.6% per sub-instruction (2000: pegs 78%, ravens 40.6%).
                                         # With split_move's bare-peg tie-break (b2bcd52): 1600 -> multireact_cap 75.3
