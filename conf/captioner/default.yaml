@@ -106,10 +106,12 @@ train:                                  # phase `base` (pipelines.models.trainin
   keep_checkpoints: 2
   resume: true
   progress: true
-  threads: 2                            # torch threads per process. On a quiet 2-core machine 2 threads train 1.6x faster
-                                        # (pipelines.models.bench_multireact, 2026-12-18, real tower, slots: captioner 31.1
-                                        # -> 51.9 samples/s at 8 frames, reward 205 -> 330); 1 had been measured faster on
-                                        # the shared box under outside load (OMP_WAIT_POLICY=PASSIVE keeps 2 from spinning)
+  threads: 2                            # torch threads per process. Quiet 2-core machine, 2026-12-18, `python -m
+                                        # pipelines.bench models --cores 0` vs `--cores all` (real tower, no trained
+                                        # captioner / reward: the base phase's model): captioner 28.7 -> 37.4 samples/s at
+                                        # 8 frames, reward 200 -> 223; with the trained (LoRA) models no gain (41.7 / 39.4,
+                                        # 192 / 194). In the DAG: captioner stage 12.7 -> 8.5 min, reward 7.4 -> 4.5. 1 had
+                                        # been measured faster on the shared box under outside load
 lora:                                   # phase `lora`: peft LoRA on the text decoder's attention
   enabled: true
   r: 8                                  # LoRA rank

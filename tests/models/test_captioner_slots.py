@@ -294,6 +294,19 @@ def test_a_name_beyond_the_moved_object_and_base_points_at_the_move_that_put_it_
     assert ptrs2 == [2, 4, 6, 4, 8, 6]
 
 
+def _overfit(m: Captioner, batch: dict, steps: int) -> tuple[dict, dict]:
+    """AdamW (lr 3e-3) on one batch for ``steps`` steps: (the first step's loss parts, the last one's)."""
+    opt = torch.optim.AdamW([p for p in m.parameters() if p.requires_grad], lr=3e-3)
+    first = parts = None
+    for _ in range(steps):
+        loss, parts = m.loss(batch)
+        first = first or parts
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return first, parts
+
+
 def _slot_model(frames: int = 3, **extra) -> Captioner:
     cfg = CaptionerConfig(frames=frames, image_size=IMAGE, vision_source="scratch",
                           vision={**TINY_VISION, "classes": CLASSES}, select_cells=4, pool=1, cell_dim=8,
@@ -323,14 +336,7 @@ def test_slot_captioner_learns_the_pointer_and_decodes_tag_words(tmp_path):
     assert b["pixel_values"].shape[2] == 2 * enc.tower.dim + 25
     table = m.slot_table(b["pixel_values"])
     assert not table["valid"][:, :2].any()                                  # the first frame shows no change
-    opt = torch.optim.AdamW([p for p in m.parameters() if p.requires_grad], lr=3e-3)
-    first = None
-    for _ in range(40):                                                     # overfit one batch
-        loss, parts = m.loss(b)
-        first = first or parts
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    first, parts = _overfit(m, b, 40)                                       # overfit one batch
     assert m.pointer["query"].weight.grad is not None
     assert parts["pointer"] < 0.3 * first["pointer"] and parts["lm"] < 0.3 * first["lm"]
     m.eval()
@@ -430,12 +436,7 @@ def test_constrained_naming_picks_the_likeliest_allowed_name_and_bans_words():
     never writes a banned word, and an impossible constraint leaves the caption as it was."""
     m = _slot_model()
     b = _slot_batch(m)
-    opt = torch.optim.AdamW([p for p in m.parameters() if p.requires_grad], lr=3e-3)
-    for _ in range(40):
-        loss, _ = m.loss(b)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    _overfit(m, b, 40)
     m.eval()
     pv = b["pixel_values"]
     free = m.decode_slots(pv)[0]
@@ -529,12 +530,7 @@ def test_a_slot_captioner_copies_the_place_word_from_where_the_object_went():
     labels = torch.full_like(enc["input_ids"], -100)
     labels[torch.isin(enc["input_ids"], torch.tensor(m.pointer_ids))] = torch.tensor([2, 2, 2, 4] * 2)
     batch = {"pixel_values": pv, "pointer_labels": labels, **enc}
-    opt = torch.optim.AdamW([p for p in m.parameters() if p.requires_grad], lr=3e-3)
-    for _ in range(60):
-        loss, parts = m.loss(batch)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    _overfit(m, batch, 60)
     m.eval()
     got = m.generate(pv)
     assert got == ["1. move the red block to the right peg 2. move it to the middle peg",
