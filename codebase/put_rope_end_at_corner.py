@@ -32,10 +32,17 @@ def main():
     rope = chain(beads[0])
     ends = [rope[0], rope[-1]]
     if "other end" in text:
-        # the end already at another corner stays there; the other one moves
+        # one end holds another corner (the one an earlier sub-instruction named), the other serves this one.
+        # Which end does which: the pairing nearer to done. Move the end farther from its corner: the free end
+        # at first; on a retry, the end the last drag pulled off its corner, not the one already at the goal
         rest = [c for c in corners(square) if distance(c, goal) > 0.05]
-        near = [min(distance(e, c) for c in rest) for e in ends]
-        mover, fixed = (ends[0], ends[1]) if near[0] > near[1] else (ends[1], ends[0])
+        home = [min(rest, key=lambda c: distance(e, c)) for e in ends]
+        pairs = [(distance(ends[i], goal), distance(ends[1 - i], home[1 - i]), i) for i in (0, 1)]
+        to_goal, to_home, i = min(pairs, key=lambda p: p[0] + p[1])
+        if to_goal >= to_home:
+            mover, fixed = ends[i], ends[1 - i]
+        else:
+            mover, fixed, goal = ends[1 - i], ends[i], home[1 - i]
         # a rope shorter than the side cannot reach both corners: stop short of this one by half the
         # difference (the other half pulls the fixed end along the side), so both ends stay near theirs
         length = sum(distance(rope[k], rope[k + 1]) for k in range(len(rope) - 1))

@@ -40,12 +40,20 @@ def main():
     ux, uy = (b[0] - a[0]) / side_len, (b[1] - a[1]) / side_len
     spots = [(a[0] + ux * (inset + k * step), a[1] + uy * (inset + k * step)) for k in range(len(rope))]
     last = len(rope) - 1
+    tried = None  # (bead, its error) of the last drag: a drag that did not bring that bead 2 mm nearer is stuck
     for attempt in range(MAX_DRAGS):  # noqa: B007 - a bounded number of drags
         rope = chain(rope[0])
         if all(segment_distance((p.x, p.y), a, b) < TOLERANCE for p in rope):
             return
         err = [distance(p, s) for p, s in zip(rope, spots, strict=True)]
-        k = 0 if err[0] > TOLERANCE else last if err[last] > TOLERANCE else err.index(max(err))
+        # the ends first (they hold the rope along the side), the one farther off first; then the bead
+        # farthest from its spot. A stuck bead (held by the rest of the rope) gives way to the next one
+        order = sorted((j for j in (0, last) if err[j] > TOLERANCE), key=lambda j: -err[j])
+        order += sorted((j for j in range(len(rope)) if j not in order), key=lambda j: -err[j])
+        if tried is not None and err[tried[0]] > tried[1] - 0.002 and len(order) > 1 and order[0] == tried[0]:
+            order = order[1:]
+        k = order[0]
+        tried = (k, err[k])
         x, y = spots[k]
         if k == last:
             x, y = x + ux * TAUT, y + uy * TAUT

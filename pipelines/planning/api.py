@@ -150,6 +150,7 @@ class ProgramAPI:
         self._done = False
         self._version = 0  # bumped by every action: invalidates the scene cache
         self._scene: tuple[int, PerceptionContext] | None = None
+        self._located: tuple[int, dict[str, list[Obj]]] = (-1, {})  # _locate's memo for one version
         self._tracks: dict[int, tuple[str, float, float]] = {}  # id -> label, x, y (no-index perceptors)
         self._start = {o.id: o for o in self.all_objects()}
 
@@ -289,8 +290,17 @@ class ProgramAPI:
         return best
 
     def _locate(self, query: str) -> list[Obj]:
-        ctx = self._scene_context()
-        return [self._make_obj(d, ctx) for d in self.perceptor.locate(self._obs["rgb_top"], query, ctx)]
+        """What the perceptor finds for ``query`` in the current image, memoised until the next
+        action: a program reads an object's position many times between two actions (a rope
+        program's distance() calls located all 20 beads each time, ~0.5 s of a 12-drag act)."""
+        if self._located[0] != self._version:
+            self._located = (self._version, {})
+        hit = self._located[1].get(query)
+        if hit is None:
+            ctx = self._scene_context()
+            hit = [self._make_obj(d, ctx) for d in self.perceptor.locate(self._obs["rgb_top"], query, ctx)]
+            self._located[1][query] = hit
+        return list(hit)
 
     def _current(self, obj: Any) -> Obj:
         """The object ``obj`` refers to, as it is now."""
@@ -360,7 +370,10 @@ class ProgramAPI:
 
     def _grasp(self, o: Obj) -> np.ndarray:
         """Where the suction cup, coming down, meets ``o`` first: the point of its visible
-        top nearest its centre whose cup disc touches nothing higher (from the segmentation)."""
+        top nearest its centre whose cup disc touches nothing higher (from the segmentation)
+        and that the cup really lands on (a mask's edge pixel, a few millimetres wide, can
+        project just off a small object: a rope's 6 mm bead, whose neighbours rule out every
+        point nearer its centre, was missed there and nothing was picked)."""
         centre = np.array([o.x, o.y])
         ctx = self._scene_context()
         info = ctx.object(o.id) if o.id < 1000 else None
@@ -391,7 +404,7 @@ class ProgramAPI:
                 if j not in (-1, o.id) and tops.get(j, math.inf) > top - 0.003:
                     ok = False
                     break
-            if ok:
+            if ok and self._cup_lands_on(pts[k]) == o.id:
                 return pts[k]
         # every disc touches something taller by the segmentation's reckoning, which a one-piece
         # object with tall parts (a stand with pegs around a disk) makes of every point: ask the
@@ -399,6 +412,14 @@ class ProgramAPI:
         for k in order[:400]:
             if self._cup_lands_on(pts[k]) == o.id:
                 return pts[k]
+        # pixels are ~4 mm on the table: a small object held in by neighbours of its height (a bead in
+        # a rope) can have a landing spot between pixel centres. Try its footprint on a 1 mm grid
+        a = info.aabb
+        gx, gy = np.meshgrid(np.arange(a[0], a[3], 0.001), np.arange(a[1], a[4], 0.001))
+        grid = np.column_stack([gx.ravel(), gy.ravel()])
+        for p in grid[np.argsort(np.hypot(grid[:, 0] - centre[0], grid[:, 1] - centre[1]))][:400]:
+            if self._cup_lands_on(p) == o.id:
+                return p
         return pts[order[0]]
 
     def _cup_lands_on(self, p: np.ndarray) -> int:

@@ -215,6 +215,63 @@ def test_api_works_without_object_indices(episode):
     assert api.last_info["outcome"] == "success"
 
 
+# ------------------------------------------------------------------ repeated reads, small objects
+class CountingGT:
+    """The ground-truth perceptor, counting the images it is asked about."""
+
+    name = "counting"
+
+    def __init__(self):
+        self.calls = 0
+
+    def locate(self, image, query, context: PerceptionContext) -> list[Detection]:
+        self.calls += 1
+        return GT.locate(image, query, context)
+
+
+def test_the_perceptor_is_asked_once_per_query_between_two_actions(episode):
+    perceptor = CountingGT()
+    env, api = episode("visual_manipulation", seed=2, perceptor=perceptor)
+    objs = api.all_objects()
+    n = perceptor.calls
+    for o in objs:  # a program reads positions over and over between actions
+        api.position(o)
+        api.distance(o, objs[0])
+    assert perceptor.calls == n
+    o = objs[0]
+    before = np.array(api.position(o))
+    goal = (float(before[0]) + 0.08, float(before[1]))
+    api.pick_place(o, goal)
+    after = np.array(api.position(o))  # read again after the action: where the object is now
+    assert perceptor.calls > n
+    assert np.linalg.norm(after - xy(env, o.id)) < 1e-6 and np.linalg.norm(after - goal) < 0.02
+    again = api.all_objects()
+    assert [a.id for a in again] == [a.id for a in api.all_objects()] and again is not api.all_objects()
+
+
+def rope_api(level: str, seed: int):
+    env = gym.make("ravens/align_rope-v0", level=level)
+    obs, info = env.reset(seed=seed)
+    return env, ProgramAPI(env, GT, obs, info)
+
+
+@pytest.mark.parametrize("seed", [1, 4])
+def test_the_suction_cup_lands_on_the_bead_it_was_sent_for(seed):
+    """A rope's beads (6 mm) lie 1 mm apart, so the cup's disc touches a neighbour wherever it comes down:
+    the grasp must still be a point where the cup lands on that bead, not a mask edge just off it."""
+    env, api = rope_api("seen", seed)
+    try:
+        beads = [o for o in api.all_objects() if o.shape == "bead"]
+        assert len(beads) == 20
+        for _ in range(2):  # as laid out, then after a drag has bunched the rope up
+            for b in api.chain(beads[0]):
+                assert api._cup_lands_on(api._grasp(b)) == b.id, b
+            end = api.chain(beads[0])[0]
+            api.pick_place(end, (0.5, 0.0))
+    finally:
+        env.close()
+
+
 # ------------------------------------------------------------------ docs
 def test_docs_list_every_function():
     docs = api_docs()

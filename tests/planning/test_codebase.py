@@ -171,3 +171,33 @@ def ravens_episode_score(retriever, task: str, level: str, seed: int) -> tuple[f
 def test_ravens_sub_skills_solve_an_episode(retriever, task):
     score, notes = ravens_episode_score(retriever, task, "unseen", 7)
     assert score >= 0.99 and not notes, (score, notes)
+
+
+def ravens_episode_with_retries(retriever, task: str, level: str, seed: int, retries: int = 2) -> float:
+    """The loop of ``multireact_cap_gt``: each expert sub-instruction's retrieved program, run again (up to
+    ``retries`` times) while the task's check says its sub-goal does not hold; the final score."""
+    env = gym.make(f"ravens/{task}-v0", level=level)
+    try:
+        obs, info = env.reset(seed=seed)
+        base = env.unwrapped
+        api = ProgramAPI(env, GT, obs, info)
+        for k, goal in enumerate(base.episode.subgoals):
+            top = sorted(retriever.retrieve(goal["text"]), key=lambda h: h.rank)[0]
+            api.instruction = goal["text"]
+            for _ in range(1 + retries):
+                run_on_api(api, BY_ID[top.program_id].source)
+                if api.done or base.task.subgoal_reached(base.state, k):
+                    break
+            if api.done:
+                break
+    finally:
+        env.close()
+    return float(api.last_info.get("score", 0.0))
+
+
+@pytest.mark.parametrize("seed", [300005, 300010, 300017])
+def test_rope_sub_skills_recover_when_a_drag_pulls_the_other_end_away(retriever, seed):
+    """Seeds where the rope programs used to stall: the second end's drag pulled the first end off its corner
+    and the retry dragged the end already at the goal again; straightening pulled one stuck end 12 times;
+    a bead's grasp point fell just off the bead, so nothing was picked."""
+    assert ravens_episode_with_retries(retriever, "align_rope", "seen", seed) >= 0.99
