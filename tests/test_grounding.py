@@ -47,6 +47,27 @@ def test_the_side_shared_by_two_corners_follows_them():
                                   "straighten the rope along the left side of the square"]
 
 
+def test_a_misnamed_corner_or_side_snaps_to_the_one_the_captions_miss():
+    demo = "align the rope from the bottom left corner to the bottom right corner of the square"
+    here = "align the rope from the top left corner to the bottom left corner of the square"
+    # the captioner said "top right" for the demonstration's "bottom right" and "right" for its "bottom" side
+    caps = ["put one end of the cyan rope at the bottom left corner",
+            "put the other end of the cyan rope at the top right corner",
+            "straighten the cyan rope along the right side of the square"]
+    g = ground(caps, demo, here)
+    assert g.sub_instructions == ["put one end of the rope at the top left corner",
+                                  "put the other end of the rope at the bottom left corner",
+                                  "straighten the rope along the left side of the square"]
+    assert g.snapped == ["right", "top right"]
+    # two misnamed corners, or one said twice: which is which is not known, so they stay as they are
+    caps2 = ["put one end of the rope at the top left corner", "put the other end of the rope at the top right corner"]
+    assert ground(caps2, demo, here).sub_instructions == caps2
+    caps3 = ["put one end of the rope at the bottom left corner",
+             "put the other end of the rope at the bottom left corner"]
+    assert ground(caps3, demo, here).sub_instructions == ["put one end of the rope at the top left corner",
+                                                          "put the other end of the rope at the top left corner"]
+
+
 def test_multiword_names_and_plurals_and_unknown_shapes():
     g = ground(["put the gray letter E in the brown box"], "pack the letter E in the brown box",
                "pack the L-shaped block in the brown box")

@@ -34,7 +34,13 @@ offline planner does it with :func:`ground`, deterministically:
    gives it to one of them ("the yellow blocks into the gray square") and leaves exactly one colour unsaid
    gives the other thing that colour (measured on the saved captions of the 20 ``multireact_cap``
    separating-piles episodes: 7 -> 18 grounded to the episode's own instruction; no other task's
-   grounding changed). Other shapes and places it does not know stay as they are.
+   grounding changed). A place the mapping does not know is snapped the same way, corners first, then sides
+   and pegs: the one unknown place of the captions becomes the one place of the demonstration's instruction
+   (or the side its corners share) that no caption names ("put the other end at the top right corner" of
+   "... from the bottom left corner to the bottom right corner": the other end goes to the bottom right;
+   measured on the saved captions of the 20 ``multireact_cap`` align-rope episodes: corners and side right
+   2 -> 4 of 20; no other task's grounding changed). Other shapes and places it does not know stay as
+   they are.
 
 Instructions that do not share a template leave the captions unchanged (``aligned`` false).
 
@@ -215,6 +221,31 @@ def _snap_colour(m: dict[tuple[str, str], str], sentences: Sequence[str]) -> str
     return x
 
 
+def _demo_sides(m: dict[tuple[str, str], str]) -> list[str]:
+    """The one word shared by the demonstration's multi-word places, when there is one ("bottom" of "from the
+    bottom left corner to the bottom right corner": the side that joins them), as a sentence of its own."""
+    multi = [set(x.split()) for (kind, x) in m if kind == "place" and len(x.split()) > 1]
+    shared = set.intersection(*multi) if len(multi) >= 2 else set()
+    return list(shared) if len(shared) == 1 else []
+
+
+def _snap_places(m: dict[tuple[str, str], str], sentences: Sequence[str]) -> list[str]:
+    """The one place of ``sentences`` the mapping does not know, mapped to the image of the one place of the
+    demonstration's instruction (or its side) that no sentence names, once for multi-word places (corners),
+    then for one-word places (sides, pegs); as :func:`_snap_colour` does for colours. Returns the places
+    snapped."""
+    done = []
+    for multi in (True, False):
+        said = {x for s in sentences for kind, x in chunks(s) if kind == "place" and (len(x.split()) > 1) == multi}
+        unknown = {x for x in said if ("place", x) not in m}
+        unused = {x for (kind, x) in m if kind == "place" and (len(x.split()) > 1) == multi and x not in said}
+        if len(unknown) == 1 and len(unused) == 1:
+            x = unknown.pop()
+            m[("place", x)] = m[("place", unused.pop())]
+            done.append(x)
+    return done
+
+
 def _join(parts: Sequence[tuple[str, str]]) -> str:
     return re.sub(r" ([,.;:!?])", r"\1", " ".join(x for _, x in parts))
 
@@ -289,13 +320,14 @@ def ground(sub_instructions: Sequence[str], demo_instruction: str | None, instru
     m, why = _entity_map(str(demo_instruction), str(instruction))
     if m is None:
         return Grounding(subs, False, reason=why)
-    _shared_places(m, subs)
+    _shared_places(m, [*subs, *_demo_sides(m)])
     _complete_places(m, [*subs, str(demo_instruction)])
+    places = _snap_places(m, subs)
     snap = _snap_target(m)
     subs, textures = _base_colours(m, subs)
     colour = _snap_colour(m, subs)
     subs, rebound = _rebind_colours(m, subs, str(demo_instruction))
-    out, dropped, snapped = [], [], [*textures, *rebound, *([colour] if colour is not None else [])]
+    out, dropped, snapped = [], [], [*places, *textures, *rebound, *([colour] if colour is not None else [])]
     for s in subs:
         parts = []
         for kind, x in chunks(s):
