@@ -1,4 +1,4 @@
-"""Model benchmarks: training samples/s and inference latency of the vision tower and GCMP.
+"""Model benchmarks: training samples/s and inference latency of the vision tower, GCMP and the IL actor.
 
 ``bench_models()`` builds each model at its configured size (conf/pretrain_vision, conf/gcmp),
 times a few AdamW training steps on synthetic inputs of the real shapes (128 x 256 images,
@@ -166,8 +166,52 @@ def bench_gcmp(steps: int = 5, queries: int = 20) -> dict[str, Any]:
     return out
 
 
+def bench_actor(steps: int = 5, queries: int = 20) -> dict[str, Any]:
+    """MultiReAct's imitation-learning actor (conf/actor): training samples/s (pick + place + rotation loss,
+    the configured batch, half its steps pick-place turns) and ms per act (one image, greedy pick, place and
+    rotation), at the threads :func:`bench_models` set; trained weights when models/actor exists."""
+    import torch
+
+    from pipelines.config import ROOT, compose, with_group
+    from pipelines.models.actor import ActorNet
+    from pipelines.train_actor import model_config
+
+    cfg = with_group(compose(), "actor")
+    path = ROOT / cfg.actor.out_dir
+    trained = (path / "config.json").exists()
+    net = ActorNet.from_pretrained(path) if trained else ActorNet(model_config(cfg))
+    c = net.config
+    H, W = c.image_size
+    bs = int(cfg.actor.train.batch_size)
+    g = torch.Generator().manual_seed(0)
+    uv = lambda: torch.rand(bs, 2, generator=g) * torch.tensor([W - 1.0, H - 1.0])  # noqa: E731
+    batch = {"images": torch.rand(bs, 3, H, W, generator=g), "lang": torch.randn(bs, c.lang_dim, generator=g),
+             "pick_uv": uv(), "place_uv": uv(), "rotation_bin": torch.randint(0, c.n_rotations, (bs,), generator=g),
+             "turn": torch.arange(bs) % 2 == 0}
+    net.train()
+    opt = torch.optim.AdamW(net.parameters(), lr=1e-3)
+
+    def step():
+        loss, _ = net.loss(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    t = _timed(step, steps, warmup=1)
+    net.eval()
+    img, lang = batch["images"][:1], batch["lang"][:1]
+    with torch.no_grad():
+        act = _timed(lambda: net.predict(img, lang), queries, warmup=1)
+    return {"trained_weights": trained, "batch_size": bs, "threads": torch.get_num_threads(),
+            "parameters": sum(p.numel() for p in net.parameters()),
+            "train_samples_per_s": round(bs / statistics.median(t), 2),
+            "train_ms_per_step": round(1000 * statistics.median(t), 1),
+            "infer_ms_per_act": round(1000 * statistics.median(act), 2)}
+
+
 #: name -> benchmark function(steps, queries) -> dict; the captioner and reward register theirs here
-BENCHES: dict[str, Callable[..., dict[str, Any]]] = {"vision": bench_vision, "gcmp": bench_gcmp}
+BENCHES: dict[str, Callable[..., dict[str, Any]]] = {"vision": bench_vision, "gcmp": bench_gcmp,
+                                                     "actor": bench_actor}
 
 
 def bench_models(steps: int = 5, queries: int = 20, only: Sequence[str] | None = None,

@@ -242,3 +242,16 @@ def test_ilactor_refuses_images_of_another_size(tmp_path):
 def test_images_to_tensor_range():
     x = images_to_tensor(np.full((2, 4, 4, 3), 255, np.uint8))
     assert x.shape == (2, 3, 4, 4) and float(x.max()) == 1.0
+
+
+def test_the_actor_benchmark_times_a_training_step_and_an_act():
+    from pipelines.models.bench import BENCHES, bench_models
+
+    assert "actor" in BENCHES
+    threads = torch.get_num_threads()
+    try:
+        out = bench_models(steps=1, queries=1, only=["actor"], threads=1)["actor"]
+    finally:
+        torch.set_num_threads(threads)
+    assert out["threads"] == 1 and out["batch_size"] >= 1 and out["parameters"] > 0
+    assert out["train_samples_per_s"] > 0 and out["train_ms_per_step"] > 0 and out["infer_ms_per_act"] > 0
