@@ -615,7 +615,7 @@ reward:
     negative_template: not {}
     fuse_text: true
   train:
-    max_steps: 1200
+    max_steps: 2400
     max_minutes: 20.0
     batch_size: 32
     lr: 0.001

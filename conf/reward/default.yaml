@@ -1,8 +1,8 @@
 # Stage `train_reward` (pipelines/train_reward.py): MultiReAct's reward, a CLIP-style dual encoder scoring
 # (frame, assertion); r_t = 1/N when the positive assertion scores at least the negative one.
 # Default profile: small CLIP text tower + a [CLS] pooler over the frozen pretrained tower (models/vision),
-# trained from scratch (no LoRA: there is no pretrained text tower to adapt). Budget: 5 of the 40 training
-# minutes on 2 cores (captioner 9.5, vision pretraining + GCMP the rest).
+# trained from scratch (no LoRA: there is no pretrained text tower to adapt). Budget: ~9 training minutes on
+# 2 cores (2,400 steps; the accuracy target wins over the budget, see train.max_steps).
 # Paper profile overrides (conf/experiment/paper.yaml):
 #   reward.model.clip_source: openai/clip-vit-base-patch32 (or a local copy), reward.model.vision_source: clip,
 #   reward.model.tokenizer: openai/clip-vit-base-patch32, reward.model.max_text_tokens: 77,
@@ -26,7 +26,8 @@ extended: true                          # also train on later boundaries (the su
 other_pairs: true                       # also train on earlier sub-goals' changes judged against a later sentence (no)
 swapped_pairs: false                    # also train on counterfactual sentences after each sub-goal (another object,
                                         # place or angle: no); evaluated as swapped_agreement either way. Off: with
-                                        # them (1,200 steps) the reward said "no" too often (vima val 0.63 vs 0.91)
+                                        # them (1,200 steps) the reward said "no" too often (vima val 0.63 vs 0.91);
+                                        # at 2,400 steps too: held-out agreement 60.2 (ravens 74.9)
 foreign_negatives: 0.25                 # share of training pairs given another episode's sentence whose object is
                                         # not in the scene (holds: no)
 rename_objects: 0.5                     # share of training batches whose texture / (non-base) shape names are permuted
@@ -67,7 +68,14 @@ model:                                  # pipelines.models.reward.RewardConfig
   negative_template: "not {}"           # ... and the negative
   fuse_text: true                       # the pooler also attends over the sentence's token states
 train:                                  # pipelines.models.training.TrainConfig; max_steps 0 skips the full training
-  max_steps: 1200                       # optimizer steps: the budget (~0.23 CPU-s each here; vima + ravens demos)
+  max_steps: 2400                       # optimizer steps: the budget (~0.23 CPU-s each here; vima + ravens demos).
+                                        # 1200 -> 2400 (2026-12-24, this repo's DAG data, /tmp runs of
+                                        # `python -m pipelines.train_reward --params params.yaml
+                                        # reward.train.max_steps=N reward.out_dir=/tmp/...`): held-out agreement
+                                        # vima 85.0 -> 89.8, L2 80.4 -> 89.9, L3 87.7 -> 88.4, ravens 83.3 -> 87.4;
+                                        # with the "other" pairs (all_agreement) 77.4 -> 79.1, ravens 77.2 -> 81.2;
+                                        # but vima's discriminative agreement 33.2 -> 26.5 (it says "holds" more:
+                                        # 35 -> 40% of direct pairs, truth 50%); training 4.9 -> 9.3 min
   max_minutes: 20.0                     # safety cap only (~3x the quiet time); when it binds the run says CUT SHORT
   batch_size: 32                        # frames per process per step
   lr: 1.0e-3                            # AdamW peak learning rate
