@@ -616,7 +616,7 @@ reward:
     fuse_text: true
   train:
     max_steps: 2400
-    max_minutes: 40.0
+    max_minutes: 20.0
     batch_size: 32
     lr: 0.001
     weight_decay: 0.01
@@ -631,7 +631,7 @@ reward:
     keep_checkpoints: 2
     resume: true
     progress: true
-    threads: 1
+    threads: 2
   lora:
     enabled: false
     r: 8

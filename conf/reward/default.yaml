@@ -76,7 +76,7 @@ train:                                  # pipelines.models.training.TrainConfig;
                                         # with the "other" pairs (all_agreement) 77.4 -> 79.1, ravens 77.2 -> 81.2;
                                         # but vima's discriminative agreement 33.2 -> 26.5 (it says "holds" more:
                                         # 35 -> 40% of direct pairs, truth 50%); training 4.9 -> 9.3 min
-  max_minutes: 40.0                     # safety cap only (~3x the quiet time); when it binds the run says CUT SHORT
+  max_minutes: 20.0                     # safety cap only (~2x the quiet time); when it binds the run says CUT SHORT
   batch_size: 32                        # frames per process per step
   lr: 1.0e-3                            # AdamW peak learning rate
   weight_decay: 0.01
@@ -91,14 +91,20 @@ train:                                  # pipelines.models.training.TrainConfig;
   keep_checkpoints: 2
   resume: true
   progress: true
-  threads: 1                            # torch threads per process. 1, for reproducibility: on 2 threads two
-                                        # processes of one config trained different weights (2026-12-24, 30-step
-                                        # runs of `python -m pipelines.train_reward --params params.yaml
+  threads: 2                            # torch threads per process. NOT reproducible across processes on 2:
+                                        # two processes of one config train different weights (2026-12-24,
+                                        # 30-step runs of `python -m pipelines.train_reward --params params.yaml
                                         # reward.train.max_steps=30 reward.out_dir=/tmp/detA ...` twice: the
                                         # curves part at the 6th digit by step 20, with PYTHONHASHSEED=0 too; at
                                         # 2,400 steps held-out agreement 91.7 vs 89.8); on 1 thread the weights
                                         # are the same bytes. The 2-thread kernel that differs is not found yet.
-                                        # Cost: the stage 4.5 -> 7.4 min at 1,200 steps on the 12-18 host
+                                        # 1 costs ~1.6x (stage 4.5 -> 7.4 min at 1,200 steps on the 12-18 host).
+                                        # Quiet 2-core machine, 2026-12-18, `python -m
+                                        # pipelines.bench models --cores 0` vs `--cores all` (real tower, no trained
+                                        # captioner / reward: the base phase's model): captioner 28.7 -> 37.4 samples/s at
+                                        # 8 frames, reward 200 -> 223; with the trained (LoRA) models no gain (41.7 / 39.4,
+                                        # 192 / 194). In the DAG: captioner stage 12.7 -> 8.5 min, reward 7.4 -> 4.5. 1 had
+                                        # been measured faster on the shared box under outside load
 lora:                                   # peft LoRA on CLIP's attention (paper profile); off by default
   enabled: false
   r: 8                                  # LoRA rank
