@@ -148,20 +148,26 @@ def retriever():
     return RampAgent(**{k: v for k, v in cfg.items() if k != "_target_"}).retriever
 
 
-def ravens_episode_score(retriever, task: str, level: str, seed: int) -> tuple[float, list[str]]:
-    """Run the retrieved program of every expert sub-instruction once, in order; the final score."""
+def ravens_episode_score(retriever, task: str, level: str, seed: int, retries: int = 0) -> tuple[float, list[str]]:
+    """Run the retrieved program of every expert sub-instruction in order; with ``retries`` (the loop of
+    ``multireact_cap_gt``) run it again, up to that often, while the task's check says its sub-goal does not
+    hold. The final score and the programs' failures."""
     env = gym.make(f"ravens/{task}-v0", level=level)
     notes = []
     try:
         obs, info = env.reset(seed=seed)
+        base = env.unwrapped
         api = ProgramAPI(env, GT, obs, info)
-        for goal in env.unwrapped.episode.subgoals:
+        for k, goal in enumerate(base.episode.subgoals):
             top = sorted(retriever.retrieve(goal["text"]), key=lambda h: h.rank)[0]
             assert task in top.tasks, f"{goal['text']!r} retrieved {top.program_id}"
             api.instruction = goal["text"]
-            out = run_on_api(api, BY_ID[top.program_id].source)
-            if not out.ok:
-                notes.append(f"{goal['text']}: {out.status.value} {out.message[:150]}")
+            for attempt in range(1 + retries):
+                out = run_on_api(api, BY_ID[top.program_id].source)
+                if not out.ok:
+                    notes.append(f"{goal['text']}: {out.status.value} {out.message[:150]}")
+                if attempt == retries or api.done or base.task.subgoal_reached(base.state, k):
+                    break
     finally:
         env.close()
     return float(api.last_info.get("score", 0.0)), notes
@@ -173,31 +179,10 @@ def test_ravens_sub_skills_solve_an_episode(retriever, task):
     assert score >= 0.99 and not notes, (score, notes)
 
 
-def ravens_episode_with_retries(retriever, task: str, level: str, seed: int, retries: int = 2) -> float:
-    """The loop of ``multireact_cap_gt``: each expert sub-instruction's retrieved program, run again (up to
-    ``retries`` times) while the task's check says its sub-goal does not hold; the final score."""
-    env = gym.make(f"ravens/{task}-v0", level=level)
-    try:
-        obs, info = env.reset(seed=seed)
-        base = env.unwrapped
-        api = ProgramAPI(env, GT, obs, info)
-        for k, goal in enumerate(base.episode.subgoals):
-            top = sorted(retriever.retrieve(goal["text"]), key=lambda h: h.rank)[0]
-            api.instruction = goal["text"]
-            for _ in range(1 + retries):
-                run_on_api(api, BY_ID[top.program_id].source)
-                if api.done or base.task.subgoal_reached(base.state, k):
-                    break
-            if api.done:
-                break
-    finally:
-        env.close()
-    return float(api.last_info.get("score", 0.0))
-
-
 @pytest.mark.parametrize("seed", [300005, 300010, 300017])
 def test_rope_sub_skills_recover_when_a_drag_pulls_the_other_end_away(retriever, seed):
     """Seeds where the rope programs used to stall: the second end's drag pulled the first end off its corner
     and the retry dragged the end already at the goal again; straightening pulled one stuck end 12 times;
     a bead's grasp point fell just off the bead, so nothing was picked."""
-    assert ravens_episode_with_retries(retriever, "align_rope", "seen", seed) >= 0.99
+    score, _ = ravens_episode_score(retriever, "align_rope", "seen", seed, retries=2)
+    assert score >= 0.99
