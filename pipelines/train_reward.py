@@ -436,12 +436,13 @@ Target (issue 5): agreement >= {rc.target_agreement} (reached: {metrics.get('tar
 
 def code_modules() -> list:
     """The modules whose source decides what this stage trains (in its checkpoint fingerprints)."""
+    import pipelines.models.captioner as captioner_mod  # the pooler's cell selection and grid embedding
     import pipelines.models.demo_clips as demo_clips_mod
     import pipelines.models.reward as model_mod
     import pipelines.models.training as training_mod
     import pipelines.models.vision as vision_mod
 
-    return [model_mod, demo_clips_mod, training_mod, vision_mod]
+    return [model_mod, captioner_mod, demo_clips_mod, training_mod, vision_mod]
 
 
 def headline(cfg: DictConfig, metrics: dict):

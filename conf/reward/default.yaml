@@ -91,13 +91,14 @@ train:                                  # pipelines.models.training.TrainConfig;
   keep_checkpoints: 2
   resume: true
   progress: true
-  threads: 2                            # torch threads per process. NOT reproducible across processes on 2:
-                                        # two processes of one config train different weights (2026-12-24,
-                                        # 30-step runs of `python -m pipelines.train_reward --params params.yaml
-                                        # reward.train.max_steps=30 reward.out_dir=/tmp/detA ...` twice: the
-                                        # curves part at the 6th digit by step 20, with PYTHONHASHSEED=0 too; at
-                                        # 2,400 steps held-out agreement 91.7 vs 89.8); on 1 thread the weights
-                                        # are the same bytes. The 2-thread kernel that differs is not found yet.
+  threads: 2                            # torch threads per process. Reproducible across processes on 2 since the
+                                        # pooler's row / column embedding is an F.embedding lookup: as `row[idx]` its
+                                        # backward (index_put, accumulate) added repeated indices with atomic float
+                                        # adds in thread order, and two processes of one config trained different
+                                        # weights (2,400 steps: 91.7 vs 89.8). Check, 2026-12-24: `python -m
+                                        # pipelines.train_reward --params params.yaml reward.train.max_steps=30
+                                        # reward.out_dir=/tmp/detA ...` twice -> the same model.safetensors bytes
+                                        # (tests/models/test_determinism.py guards every model's backward)
                                         # 1 costs ~1.6x (stage 4.5 -> 7.4 min at 1,200 steps on the 12-18 host).
                                         # Quiet 2-core machine, 2026-12-18, `python -m
                                         # pipelines.bench models --cores 0` vs `--cores all` (real tower, no trained

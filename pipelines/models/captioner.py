@@ -409,6 +409,21 @@ def select_cells(tower: nn.Module, x: torch.Tensor, select: int, pool: int = 1, 
     return cells.gather(1, idx[..., None].expand(-1, -1, cells.shape[-1])), idx, (ph, pw)
 
 
+def grid_embedding(idx: torch.Tensor, pw: int, row: torch.Tensor, col: torch.Tensor) -> torch.Tensor:
+    """Row + column embedding (..., dim) of raster cell indices ``idx`` on a grid ``pw`` cells wide.
+
+    Looked up with ``F.embedding``, not ``row[idx // pw]``: the backward of advanced indexing is
+    ``index_put_(accumulate=True)``, which on the CPU with more than one thread adds repeated indices
+    with atomic float adds in whatever order the threads run, so two processes of one config trained
+    different weights (the reward, 2 threads); the embedding backward sums in a fixed order.
+
+    >>> row, col = torch.zeros(2, 4), torch.ones(3, 4)
+    >>> grid_embedding(torch.tensor([[0, 4]]), 3, row, col).shape
+    torch.Size([1, 2, 4])
+    """
+    return F.embedding(idx // pw, row) + F.embedding(idx % pw, col)
+
+
 # ------------------------------------------------------------------------------ object slots
 #: slot roles per key frame: the object that moved since the previous key frame, what it now rests on
 SLOT_ROLES = ("moved", "base")
@@ -782,7 +797,7 @@ class TowerFrameEncoder(nn.Module):
         if self.select:
             xs = x[:, :2 * self.tower.dim + 1] if self.slots else x   # cell tokens: features, change, pixel change
             chosen, idx, (_, pw) = select_cells(self.tower, xs, self.select, self.pool, self.deltas)
-            tokens = self.reduce(chosen) + self.row[idx // pw] + self.col[idx % pw]
+            tokens = self.reduce(chosen) + grid_embedding(idx, pw, self.row, self.col)
             if self.tag_heads:  # the tower's class probabilities of each chosen block (frozen heads)
                 with torch.no_grad():
                     f = chosen[..., :self.tower.dim]

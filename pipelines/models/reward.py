@@ -229,7 +229,7 @@ class TowerPooler(nn.Module):
         the sentence's token states when the pooler reads it."""
         from transformers.modeling_outputs import BaseModelOutputWithPooling
 
-        from pipelines.models.captioner import select_cells
+        from pipelines.models.captioner import grid_embedding, select_cells
 
         x = pixel_values
         if x.dim() == 4:
@@ -241,7 +241,7 @@ class TowerPooler(nn.Module):
         if x.shape[1] != self.tower.dim:
             x = self.features(x)
         cells, idx, (_, pw) = select_cells(self.tower, x, self.select, self.pool)
-        tokens = self.proj(cells) + self.row[idx // pw] + self.col[idx % pw]
+        tokens = self.proj(cells) + grid_embedding(idx, pw, self.row, self.col)
         if self.tags is not None:  # object tags: the tower's class probabilities as word embeddings
             tokens = tokens + self._tag_tokens(cells)
         tokens = tokens.reshape(b, f, *tokens.shape[1:])
@@ -255,7 +255,7 @@ class TowerPooler(nn.Module):
             k = min(self.change_cells, now.shape[1])
             at = change.norm(dim=-1).topk(k, dim=1).indices.sort(dim=1).values       # (B, k)
             pick = lambda t: t.gather(1, at[..., None].expand(-1, -1, t.shape[-1]))  # noqa: E731
-            ch = self.proj(pick(now)) + self.delta(pick(change)) + self.row[at // pw] + self.col[at % pw]
+            ch = self.proj(pick(now)) + self.delta(pick(change)) + grid_embedding(at, pw, self.row, self.col)
             if self.tags is not None:
                 ch = ch + self._tag_tokens(pick(now))
             parts.append(ch + self.change_emb)
