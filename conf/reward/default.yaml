@@ -98,7 +98,7 @@ train:                                  # pipelines.models.training.TrainConfig;
                                         # weights (2,400 steps: 91.7 vs 89.8). Check, 2026-12-24: `python -m
                                         # pipelines.train_reward --params params.yaml reward.train.max_steps=30
                                         # reward.out_dir=/tmp/detA ...` twice -> the same model.safetensors bytes
-                                        # (tests/models/test_determinism.py guards every model's backward)
+                                        # (tests/models/test_determinism.py guards every model's backward).
                                         # 1 costs ~1.6x (stage 4.5 -> 7.4 min at 1,200 steps on the 12-18 host).
                                         # Quiet 2-core machine, 2026-12-18, `python -m
                                         # pipelines.bench models --cores 0` vs `--cores all` (real tower, no trained

@@ -57,7 +57,7 @@ Example:
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -208,17 +208,25 @@ def _snap_target(m: dict[tuple[str, str], str]) -> str | None:
     return next(iter(named.values())) if len(named) == 1 else None
 
 
-def _snap_colour(m: dict[tuple[str, str], str], sentences: Sequence[str]) -> str | None:
-    """The one colour of ``sentences`` the mapping does not know, mapped to the image of the one colour of the
-    demonstration's instruction that no sentence names (None, and ``m`` unchanged, unless both are unique)."""
-    said = {x for s in sentences for kind, x in chunks(s) if kind == "colour"}
-    unknown = {x for x in said if ("colour", x) not in m}
-    unused = {x for (kind, x) in m if kind == "colour" and x not in said}
+def _snap_one(m: dict[tuple[str, str], str], sentences: Sequence[str], kind: str,
+              keep: Callable[[str], bool] = lambda x: True) -> str | None:
+    """The one ``kind`` word of ``sentences`` (among those ``keep`` accepts) the mapping does not know, mapped to
+    the image of the one such word of the demonstration's instruction that no sentence names (None, and ``m``
+    unchanged, unless both are unique)."""
+    said = {x for s in sentences for k, x in chunks(s) if k == kind and keep(x)}
+    unknown = {x for x in said if (kind, x) not in m}
+    unused = {x for (k, x) in m if k == kind and keep(x) and x not in said}
     if len(unknown) != 1 or len(unused) != 1:
         return None
     x = unknown.pop()
-    m[("colour", x)] = m[("colour", unused.pop())]
+    m[(kind, x)] = m[(kind, unused.pop())]
     return x
+
+
+def _snap_colour(m: dict[tuple[str, str], str], sentences: Sequence[str]) -> str | None:
+    """The one colour of ``sentences`` the mapping does not know, mapped to the image of the one colour of the
+    demonstration's instruction that no sentence names (:func:`_snap_one`)."""
+    return _snap_one(m, sentences, "colour")
 
 
 def _demo_sides(m: dict[tuple[str, str], str]) -> list[str]:
@@ -230,20 +238,12 @@ def _demo_sides(m: dict[tuple[str, str], str]) -> list[str]:
 
 
 def _snap_places(m: dict[tuple[str, str], str], sentences: Sequence[str]) -> list[str]:
-    """The one place of ``sentences`` the mapping does not know, mapped to the image of the one place of the
-    demonstration's instruction (or its side) that no sentence names, once for multi-word places (corners),
-    then for one-word places (sides, pegs); as :func:`_snap_colour` does for colours. Returns the places
-    snapped."""
-    done = []
-    for multi in (True, False):
-        said = {x for s in sentences for kind, x in chunks(s) if kind == "place" and (len(x.split()) > 1) == multi}
-        unknown = {x for x in said if ("place", x) not in m}
-        unused = {x for (kind, x) in m if kind == "place" and (len(x.split()) > 1) == multi and x not in said}
-        if len(unknown) == 1 and len(unused) == 1:
-            x = unknown.pop()
-            m[("place", x)] = m[("place", unused.pop())]
-            done.append(x)
-    return done
+    """:func:`_snap_one` for places, once for multi-word places (corners), then for one-word places (sides,
+    pegs): the one unknown place of ``sentences`` becomes the one place of the demonstration's instruction (or
+    its side) that no sentence names. Returns the places snapped."""
+    snapped = (_snap_one(m, sentences, "place", lambda x, multi=multi: (len(x.split()) > 1) == multi)
+               for multi in (True, False))
+    return [x for x in snapped if x is not None]
 
 
 def _join(parts: Sequence[tuple[str, str]]) -> str:
