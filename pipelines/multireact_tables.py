@@ -115,33 +115,39 @@ def compute_row(agent: str, seconds: Sequence[float], budget_s: float = COMPUTE_
             f"{100 * float((x <= budget_s).mean()):.1f}%"]
 
 
-def episode_compute(run_dir: Path, trace: str) -> float | None:
-    """An episode's compute outside the simulator: the sum of its trace steps' ``compute_s`` (None when
-    the run has no trace for it)."""
+def episode_compute(run_dir: Path, trace: str, field: str = "cpu_s") -> float | None:
+    """An episode's compute outside the simulator: the sum of its trace steps' ``field`` (``cpu_s``, the
+    process's CPU seconds; ``compute_s``, wall seconds; a trace written before ``cpu_s`` existed falls
+    back to ``compute_s``). None when the run has no trace for it."""
     import json
 
     if not trace or not (run_dir / trace).is_file():
         return None
-    return sum(float(json.loads(line).get("compute_s") or 0.0)
-               for line in (run_dir / trace).read_text().splitlines() if line.strip())
+    steps = [json.loads(line) for line in (run_dir / trace).read_text().splitlines() if line.strip()]
+    return sum(float(s.get(field, s.get("compute_s")) or 0.0) for s in steps)
 
 
 def compute_table(suite_root: Path, runs: dict[str, Run], budget_s: float = COMPUTE_BUDGET_S) -> Table | None:
     """Per agent with traces: episodes, mean / 95th percentile / max seconds of compute per episode, the
     share within the budget (None when no run has traces)."""
-    t = Table("1b (MultiReAct compute)", f"Compute per episode outside the simulator, seconds (the sum of the "
-              f"trace steps' compute_s: planner, captioner, reward, actor, on one core); target <= {budget_s:g} s.",
-              ["agent", "episodes", "mean", "p95", "max", f"<= {budget_s:g} s"])
+    t = Table("1b (MultiReAct compute)", f"Compute per episode outside the simulator: CPU seconds of the "
+              f"episode's process, all threads (the sum of the trace steps' cpu_s: planner, captioner, reward, "
+              f"actor), what one core would spend; target <= {budget_s:g} s. The last column is the wall-clock "
+              f"maximum (compute_s), which a busy host inflates.",
+              ["agent", "episodes", "mean", "p95", "max", f"<= {budget_s:g} s", "wall max"])
     for a in AGENTS:
         run = runs.get(a)
         if run is None or "trace" not in run.df:
             continue
-        got = [c for c in (episode_compute(suite_root / a, tr) for tr in run.df["trace"].fillna("")) if c is not None]
+        traces = run.df["trace"].fillna("")
+        got = [c for c in (episode_compute(suite_root / a, tr) for tr in traces) if c is not None]
+        wall = [c for c in (episode_compute(suite_root / a, tr, "compute_s") for tr in traces) if c is not None]
         if got:
-            t.rows.append(compute_row(a, got, budget_s))
+            t.rows.append([*compute_row(a, got, budget_s), f"{max(wall):.2f}"])
     if not t.rows:
         return None
-    t.notes.append("The simulator's own time (sim_s in the traces) is left out, as in the issue's target.")
+    t.notes.append("The simulator's own time (sim_s in the traces, and its CPU time) is left out, as in the "
+                   "issue's target.")
     return t
 
 

@@ -20,7 +20,7 @@ from pipelines.config import ROOT, compose
 from pipelines.planning.react import LoopContext, OfflinePlanner, Step, parse_reply
 
 TRACE_KEYS = {"step", "thought", "action", "tool", "arg", "observation", "reward", "malformed", "reply", "score",
-              "env_steps", "compute_s", "sim_s"}
+              "env_steps", "compute_s", "sim_s", "cpu_s"}
 
 
 def kwargs(agent: str, *overrides: str) -> dict:
@@ -60,6 +60,31 @@ def test_the_loop_follows_the_captions_and_succeeds(gt_agent):
         assert [s["reward"] for s in res.trace if s["tool"] == "get_reward"] == [pytest.approx(1 / n)] * (n - 1)
         assert [s["arg"] for s in res.trace if s["tool"] == "act"] == [g["text"] for g in env.episode.subgoals]
         assert res.trace[-1]["score"] == 1.0 and res.steps == n
+    finally:
+        env.close()
+
+
+def test_the_simulators_cpu_time_is_not_compute(gt_agent):
+    """Every env step burns 0.3 s of CPU inside the simulator's clock: sim_s carries it, cpu_s and compute_s
+    (the loop's own work) do not."""
+    import time
+
+    env, obs, info = episode("put_block_in_bowl", two_block_seed())
+    inner = env.step
+
+    def burning_step(action):
+        t = time.process_time()
+        while time.process_time() - t < 0.3:
+            pass
+        return inner(action)
+
+    env.step = burning_step
+    try:
+        res = gt_agent.run_episode(env, obs, info)
+        acts = [s for s in res.trace if s["tool"] == "act"]
+        assert acts and all(s["sim_s"] >= 0.3 for s in acts)
+        assert all(0 <= s["cpu_s"] < 0.3 and 0 <= s["compute_s"] < 0.3 for s in acts), acts
+        assert sum(s["cpu_s"] for s in res.trace) > 0  # the captioner, the planner and the actor did work
     finally:
         env.close()
 
@@ -290,7 +315,7 @@ def test_evaluate_writes_the_trace_beside_the_row(tmp_path):
     assert all(set(s) == TRACE_KEYS for s in lines)
     assert lines[0]["action"] == "video_captioning(video)" and lines[1]["action"].startswith('act("put the ')
     assert lines[-1]["score"] == row["score"]
-    assert all(s["compute_s"] >= 0 and s["sim_s"] >= 0 for s in lines)
+    assert all(s["compute_s"] >= 0 and s["sim_s"] >= 0 and s["cpu_s"] >= 0 for s in lines)
 
 
 # ------------------------------------------------------------------ pieces

@@ -123,12 +123,16 @@ def test_multireact_compute_table_sums_each_episodes_trace_steps(tmp_path):
     root = tmp_path / "eval" / "ravens"
     (root / "multireact_cap" / "traces").mkdir(parents=True)
     rows = []
-    for seed, steps in ((0, [0.25, 0.5]), (1, [1.0, 1.5, 0.25]), (2, None)):  # seed 2 left no trace
+    for seed, steps in ((0, [0.25, 0.5]), (1, [1.0, 1.5, 0.25]), (2, None), (3, "old")):  # 2 left no trace
         trace = ""
-        if steps is not None:
+        if steps == "old":  # a trace from before cpu_s: its wall compute_s counts
+            trace = f"traces/pyramid_seen_{seed}.jsonl"
+            (root / "multireact_cap" / trace).write_text(json.dumps({"step": 0, "compute_s": 0.5, "sim_s": 1.0}) + "\n")
+        elif steps is not None:  # CPU seconds as given; the wall clock read 3x that (a busy host)
             trace = f"traces/pyramid_seen_{seed}.jsonl"
             (root / "multireact_cap" / trace).write_text(
-                "".join(json.dumps({"step": k, "compute_s": c, "sim_s": 9.0}) + "\n" for k, c in enumerate(steps)))
+                "".join(json.dumps({"step": k, "compute_s": 3 * c, "sim_s": 9.0, "cpu_s": c}) + "\n"
+                        for k, c in enumerate(steps)))
         rows.append({"suite": "ravens", "task": "pyramid", "level": "seen", "seed": seed, "agent": "multireact_cap",
                      "success": True, "score": 1.0, "steps": 1, "outcome": "success", "wall_time_s": 0.1,
                      "program_hash": "", "reason": "", "horizon": 3, "prompt": "", "trace": trace})
@@ -136,7 +140,8 @@ def test_multireact_compute_table_sums_each_episodes_trace_steps(tmp_path):
     (root / "multireact_cap" / "metrics.json").write_text(json.dumps({"agent_description": {"planner": "offline"}}))
     t = mt.compute_table(root, mt.load_runs(root))
     assert t is not None and len(t.rows) == 1
-    agent, n, mean, p95, mx, within = t.rows[0]
-    # episodes 0.75 s and 2.75 s (the simulator's sim_s is not compute); the traceless episode is not counted
-    assert (agent, n, mean, mx, within) == ("multireact_cap", "2", "1.75", "2.75", "50.0%")
+    agent, n, mean, p95, mx, within, wall_max = t.rows[0]
+    # CPU 0.75 s, 2.75 s and the old trace's 0.5 s (the simulator's sim_s is not compute); the traceless
+    # episode is not counted; the wall maximum is 3 x 2.75
+    assert (agent, n, mean, mx, within, wall_max) == ("multireact_cap", "3", "1.33", "2.75", "66.7%", "8.25")
     assert mt.compute_table(root, {}) is None

@@ -54,20 +54,28 @@ GROUNDING = ("the demonstration's instruction mapped onto the episode's (colours
              "it cannot map are dropped")
 
 
+def _clocks() -> tuple[float, float]:
+    """(wall seconds, this process's CPU seconds over all its threads)."""
+    return time.perf_counter(), time.process_time()
+
+
 class _SimClock:
-    """Counts the wall time spent in ``env.step`` while attached (the simulator's share of an episode)."""
+    """Counts the wall time (``total``) and the process's CPU time (``cpu``) spent in ``env.step`` while
+    attached: the simulator's share of an episode."""
 
     def __init__(self, env: Any):
-        self.env, self.total = env, 0.0
+        self.env, self.total, self.cpu = env, 0.0, 0.0
         self._had = "step" in env.__dict__  # an outer hook (key frames, MCAP) already wraps step
         self._inner = env.step
 
         def step(action):
-            t = time.perf_counter()
+            t, c = _clocks()
             try:
                 return self._inner(action)
             finally:
-                self.total += time.perf_counter() - t
+                t1, c1 = _clocks()
+                self.total += t1 - t
+                self.cpu += c1 - c
 
         self._step = step
         env.step = step
@@ -141,13 +149,13 @@ class MultiReActAgent:
             self._open: str | None = None      # the sub-instruction being attempted (not yet rewarded as done)
             stopped, phash = "", ""
             for t in range(self.max_steps):
-                t0, s0 = time.perf_counter(), clock.total
+                (t0, c0), s0, sc0 = _clocks(), clock.total, clock.cpu
                 d = self.planner.decide(ctx)
-                reward, sim_extra = None, 0.0
+                reward, sim_extra, sim_cpu_extra = None, 0.0, 0.0
                 if d.error:
                     obs_text = f"malformed reply: {d.error}; answer with a Thought line and an Action line"
                 elif d.tool == "video_captioning":
-                    obs_text, sim_extra = self._caption(env, ctx)
+                    obs_text, sim_extra, sim_cpu_extra = self._caption(env, ctx)
                 elif d.tool == "act":
                     self._note_start(env, ctx, d.arg)
                     out = self.actor.act(d.arg)
@@ -156,11 +164,13 @@ class MultiReActAgent:
                     obs_text, reward = self._reward(env, ctx, d.arg)
                 else:  # finish
                     obs_text = "stopped"
-                wall = time.perf_counter() - t0
+                t1, c1 = _clocks()
                 sim = clock.total - s0 + sim_extra
+                sim_cpu = clock.cpu - sc0 + sim_cpu_extra
                 ctx.steps.append(Step(t, d.thought, d.action, d.tool, d.arg, obs_text, reward, bool(d.error),
                                       d.reply if d.error else "", float(env.last_info.get("score", 0.0)),
-                                      int(env.state.steps), round(wall - sim, 6), round(sim, 6)))
+                                      int(env.state.steps), round(t1 - t0 - sim, 6), round(sim, 6),
+                                      round(max(0.0, c1 - c0 - sim_cpu), 6)))
                 if d.tool == "finish":
                     stopped = "finish"
                     break
@@ -178,29 +188,30 @@ class MultiReActAgent:
         res.trace = trace
         return res
 
-    def _caption(self, env: Any, ctx) -> tuple[str, float]:
+    def _caption(self, env: Any, ctx) -> tuple[str, float, float]:
         """Caption the demonstration and (``ground``) ground the captions in this episode through the two
-        instructions (:func:`pipelines.planning.grounding.ground`): (observation, seconds spent recording
-        the demonstration in the simulator)."""
+        instructions (:func:`pipelines.planning.grounding.ground`): (observation, wall and CPU seconds spent
+        recording the demonstration in the simulator)."""
         from pipelines.planning.grounding import ground
 
         if not getattr(self.captioner, "reads_video", True):
             ctx.captions = self.captioner(None, env)
-            return _numbered(ctx.captions), 0.0
-        t = time.perf_counter()
+            return _numbered(ctx.captions), 0.0, 0.0
+        t, c = _clocks()
         demo = self.demo.demonstration(env)
-        sim = time.perf_counter() - t
+        t1, c1 = _clocks()
+        sim, sim_cpu = t1 - t, c1 - c
         raw = self.captioner(demo.frames, env, demonstration=demo)
         shown = _numbered(raw)
         if not self.ground:
             ctx.captions = list(raw)
-            return shown, sim
+            return shown, sim, sim_cpu
         g = ground(raw, demo.instruction, env.episode.prompt)
         ctx.captions = g.sub_instructions
         if not g.aligned:
-            return f'the demonstration ("{demo.instruction}") shows: {shown} Not grounded: {g.reason}.', sim
+            return f'the demonstration ("{demo.instruction}") shows: {shown} Not grounded: {g.reason}.', sim, sim_cpu
         mine = _numbered(g.sub_instructions)
-        return f'the demonstration ("{demo.instruction}") shows: {shown} In this episode: {mine}', sim
+        return f'the demonstration ("{demo.instruction}") shows: {shown} In this episode: {mine}', sim, sim_cpu
 
     def _note_start(self, env: Any, ctx, sub_instruction: Any) -> None:
         """Keep the frame where a sub-goal starts: before its first act; a retry (the same sentence

@@ -92,6 +92,7 @@ class Step:
     env_steps: int = 0  # robot actions so far
     compute_s: float = 0.0  # wall time of the step outside the simulator
     sim_s: float = 0.0  # wall time of the step inside the simulator (env steps, demonstration)
+    cpu_s: float = 0.0  # the process's CPU time (all threads) of the step outside the simulator
 
     def to_dict(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
