@@ -266,6 +266,7 @@ stages:
       - pipelines/datasets/actor_steps.py
       - pipelines/datasets/demos.py
       - pipelines/planning/retrieval.py
+      - pipelines/planning/sentence_encoder.py
       - pipelines/tasks
       - pipelines/sim
       - conf/suite/ravens.yaml
@@ -295,6 +296,7 @@ stages:
       - pipelines/index.py
       - pipelines/planning/codebase.py
       - pipelines/planning/retrieval.py
+      - pipelines/planning/sentence_encoder.py
       - pipelines/planning/rewriter.py
       - pipelines/tasks
       - codebase
@@ -317,6 +319,7 @@ stages:
       - pipelines/enrich.py
       - pipelines/planning/paraphrase.py
       - pipelines/planning/retrieval.py
+      - pipelines/planning/sentence_encoder.py
       - pipelines/planning/rewriter.py
       - pipelines/planning/codebase.py
       - pipelines/index.py

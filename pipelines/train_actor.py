@@ -420,8 +420,11 @@ def code_modules() -> list:
     import pipelines.datasets.actor_steps as steps_mod
     import pipelines.models.actor as model_mod
     import pipelines.models.training as training_mod
+    import pipelines.planning.retrieval as retrieval_mod
+    import pipelines.planning.sentence_encoder as encoder_mod
 
-    return [model_mod, steps_mod, training_mod]
+    # the sentence embeddings the network is conditioned on come from these two
+    return [model_mod, steps_mod, training_mod, retrieval_mod, encoder_mod]
 
 
 def headline(cfg: DictConfig, metrics: dict):

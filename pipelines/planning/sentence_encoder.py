@@ -1,20 +1,22 @@
 """A light, batch-invariant encoder for BERT mean-pooling sentence models (all-MiniLM-L6-v2).
 
 Why it exists (measured on the 2-core host, 2026-12-24): ``import sentence_transformers`` takes
-8.9 s of a process's start, for a 22M-parameter encoder that then embeds a sentence in ~3 ms.
+8.9 s of a process's start, for a 22M-parameter encoder that then embeds a sentence in a few ms.
 Nearly all of it is ``transformers``' import (``torch._dynamo``, sympy, scipy, the lazy module
 maps); ``from transformers.models.bert.modeling_bert import BertModel`` alone is 5.9 s after
-torch. Every evaluation process (and each of its workers) pays it, which made it the largest
-fixed cost of the smoke DAG. This module runs the same checkpoint with ``tokenizers``,
-``safetensors`` and ``torch.nn.functional`` only (torch's import, ~2 s, is the rest).
+torch. Every evaluation process (and each of its workers) paid it: the largest fixed cost of the
+smoke DAG. This module runs the same checkpoint in numpy (``tokenizers`` for the WordPiece,
+``safetensors.numpy`` for the weights, ``scipy.special.erf`` for the exact GELU): loading and the
+first sentence take ~0.7 s, and a RAMP evaluation no longer imports torch at all (~2-3 s more).
 
 What it computes is what :class:`sentence_transformers.SentenceTransformer` computes for the
 checkpoint's modules (``Transformer`` -> ``Pooling(mean)`` -> ``Normalize``), with one
 deliberate difference: every text is encoded **alone** (no padding), so a text's embedding is a
 function of the text only. ``SentenceTransformer.encode`` pads each batch to its longest member,
-which moves the low bits (up to ~2e-7 here) with whatever else was in the batch.
+which moves the low bits (up to ~2e-7 here) with whatever else was in the batch; numpy's BLAS
+sums in another order than torch's, which moves them as much (~2e-7).
 ``tests/planning/test_sentence_encoder.py`` checks the result against SentenceTransformer to
-3e-7 on single texts and holds the batch-invariance to the byte.
+1e-6 on single texts, the rankings it gives, and the batch- and thread-invariance to the byte.
 
 Only checkpoints this can run faithfully are accepted (:func:`supports`): a ``BertModel`` with
 absolute positions and GELU, mean pooling without prompt handling, then ``Normalize``. Anything
@@ -90,9 +92,12 @@ class MeanPoolingBert:
     unit vectors, one row per text, each computed alone.
     """
 
-    def __init__(self, weights: dict[str, Any], config: dict[str, Any], tokenizer: Any,
+    def __init__(self, weights: dict[str, np.ndarray], config: dict[str, Any], tokenizer: Any,
                  max_seq_length: int) -> None:
-        self.w = weights
+        from scipy.special import erf
+
+        self._erf = erf
+        self.w = {k: np.asarray(v, dtype=np.float32) if v.dtype.kind == "f" else v for k, v in weights.items()}
         self.config = config
         self.tokenizer = tokenizer
         self.max_seq_length = int(max_seq_length)
@@ -106,7 +111,7 @@ class MeanPoolingBert:
     @classmethod
     def from_folder(cls, folder: str | Path) -> MeanPoolingBert:
         """Load a SentenceTransformer folder; ``ValueError`` names what it cannot run faithfully."""
-        from safetensors.torch import load_file
+        from safetensors.numpy import load_file
         from tokenizers import Tokenizer
 
         folder = Path(folder)
@@ -121,33 +126,36 @@ class MeanPoolingBert:
         tok.enable_truncation(max_len)
         return cls(load_file(str(folder / "model.safetensors")), config, tok, max_len)
 
-    def _forward(self, ids: list[int]):
-        import torch
-        import torch.nn.functional as F  # noqa: N812 - torch's own alias
-
+    def _forward(self, ids: list[int]) -> np.ndarray:
+        """One text's unit embedding (dim,), float32: the encoder, mean pooling, the Normalize module."""
         w, d, h = self.w, self.dim, self.heads
-        hd = d // h
-        n = len(ids)
-        x = w["embeddings.word_embeddings.weight"][torch.tensor([ids])]
-        x = x + w["embeddings.token_type_embeddings.weight"][torch.zeros(1, n, dtype=torch.long)]
-        x = x + w["embeddings.position_embeddings.weight"][torch.arange(n)][None]
-        x = F.layer_norm(x, (d,), w["embeddings.LayerNorm.weight"], w["embeddings.LayerNorm.bias"], self.eps)
+        hd, n = d // h, len(ids)
+
+        def norm(x: np.ndarray, p: str) -> np.ndarray:  # LayerNorm (biased variance, as torch)
+            m = x.mean(-1, keepdims=True)
+            v = ((x - m) ** 2).mean(-1, keepdims=True)
+            return (x - m) / np.sqrt(v + self.eps) * w[p + ".weight"] + w[p + ".bias"]
+
+        def lin(x: np.ndarray, p: str) -> np.ndarray:
+            return x @ w[p + ".weight"].T + w[p + ".bias"]
+
+        x = (w["embeddings.word_embeddings.weight"][np.asarray(ids, dtype=np.int64)]
+             + w["embeddings.token_type_embeddings.weight"][0] + w["embeddings.position_embeddings.weight"][:n])
+        x = norm(x, "embeddings.LayerNorm")
+        scale = np.float32(hd ** -0.5)
         for i in range(self.layers):
             p = f"encoder.layer.{i}."
-
-            def lin(name: str, t, p=p):
-                return F.linear(t, w[p + name + ".weight"], w[p + name + ".bias"])
-
-            q, k, v = (lin(f"attention.self.{m}", x).view(1, n, h, hd).transpose(1, 2)
+            q, k, v = (lin(x, f"{p}attention.self.{m}").reshape(n, h, hd).transpose(1, 0, 2)
                        for m in ("query", "key", "value"))
-            a = F.scaled_dot_product_attention(q, k, v, scale=hd ** -0.5).transpose(1, 2).reshape(1, n, d)
-            x = F.layer_norm(lin("attention.output.dense", a) + x, (d,),
-                             w[p + "attention.output.LayerNorm.weight"], w[p + "attention.output.LayerNorm.bias"],
-                             self.eps)
-            x = F.layer_norm(lin("output.dense", F.gelu(lin("intermediate.dense", x))) + x, (d,),
-                             w[p + "output.LayerNorm.weight"], w[p + "output.LayerNorm.bias"], self.eps)
-        # Pooling(mean) over every token (no padding), then the Normalize module
-        return F.normalize(x.mean(dim=1), p=2, dim=1)
+            s = (q @ k.transpose(0, 2, 1)) * scale
+            e = np.exp(s - s.max(-1, keepdims=True))
+            a = ((e / e.sum(-1, keepdims=True)) @ v).transpose(1, 0, 2).reshape(n, d)
+            x = norm(lin(a, p + "attention.output.dense") + x, p + "attention.output.LayerNorm")
+            g = lin(x, p + "intermediate.dense")
+            g = g * np.float32(0.5) * (np.float32(1.0) + self._erf(g * np.float32(0.5 ** 0.5)))  # exact GELU
+            x = norm(lin(g, p + "output.dense") + x, p + "output.LayerNorm")
+        m = x.mean(0)
+        return (m / max(float(np.linalg.norm(m)), 1e-12)).astype(np.float32)
 
     def encode(self, texts: str | Sequence[str], convert_to_numpy: bool = True,
                normalize_embeddings: bool = False, show_progress_bar: bool = False, **_: Any) -> np.ndarray:
@@ -157,21 +165,23 @@ class MeanPoolingBert:
         normalises once more, as SentenceTransformer does. ``convert_to_numpy`` is accepted for
         compatibility: the result is always a numpy array.
         """
-        import torch
-        import torch.nn.functional as F  # noqa: N812
-
         single = isinstance(texts, str)
         items = [texts] if single else list(texts)
         bad = [i for i, t in enumerate(items) if not isinstance(t, str)]
         if bad:
             raise TypeError(f"encode takes strings; item {bad[0]} is {type(items[bad[0]]).__name__}")
+        from threadpoolctl import threadpool_limits
+
         out = np.zeros((len(items), self.dim), dtype=np.float32)
-        with torch.inference_mode():
+        # one BLAS thread: a multi-threaded OpenBLAS splits the products by the thread count, which moved the
+        # low bits between OPENBLAS_NUM_THREADS=1 and 2 (the thread-count test); single-threaded, a text's
+        # embedding is the same bytes on any core count of one machine
+        with threadpool_limits(limits=1, user_api="blas"):
             for i, text in enumerate(items):
                 v = self._forward(self.tokenizer.encode(text).ids)
                 if normalize_embeddings:
-                    v = F.normalize(v, p=2, dim=1)
-                out[i] = v[0].numpy()
+                    v = v / max(float(np.linalg.norm(v)), 1e-12)
+                out[i] = v
         return out[0] if single else out
 
     def get_sentence_embedding_dimension(self) -> int:

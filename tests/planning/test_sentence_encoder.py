@@ -40,7 +40,7 @@ def test_matches_sentence_transformers_text_by_text(light, reference):
     ours = light.encode(TEXTS, normalize_embeddings=True)
     theirs = np.stack([reference.encode([t], convert_to_numpy=True, normalize_embeddings=True)[0] for t in TEXTS])
     assert ours.dtype == np.float32 and ours.shape == (len(TEXTS), 384)
-    assert np.abs(ours - theirs).max() < 3e-7
+    assert np.abs(ours - theirs).max() < 1e-6
     # the same tokens: the truncated text is cut at the checkpoint's 256, as SentenceTransformer cuts it
     assert len(light.tokenizer.encode(TEXTS[5]).ids) == 256 == reference.max_seq_length
 
@@ -60,6 +60,21 @@ def test_an_embedding_depends_on_its_text_only(light):
     for batch in (TEXTS, TEXTS[::-1], ["a much longer sentence that would set the padding length"] + TEXTS):
         got = light.encode(batch)[batch.index("put the red block in the bowl")]
         assert got.tobytes() == alone[0].tobytes()
+
+
+def test_an_embedding_does_not_depend_on_the_blas_thread_count(light):
+    import subprocess
+    import sys
+
+    code = ("import sys; from pipelines.planning.sentence_encoder import MeanPoolingBert; "
+            "from pipelines.models.tokenizer import minilm_path; "
+            f"sys.stdout.write(MeanPoolingBert.from_folder(minilm_path()).encode({TEXTS!r}).tobytes().hex())")
+    out = {}
+    for threads in ("1", "2"):
+        env = {**__import__("os").environ, "OPENBLAS_NUM_THREADS": threads, "OMP_NUM_THREADS": threads}
+        out[threads] = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                      check=True).stdout
+    assert out["1"] == out["2"] == light.encode(TEXTS).tobytes().hex()
 
 
 def test_single_string_and_bad_items(light):
