@@ -10,6 +10,12 @@ Commands:
     python -m pipelines.bench models --cores all  # reports/bench/models.json (vision, GCMP, captioner, reward)
     OMP_WAIT_POLICY=ACTIVE python -m pipelines.bench models --cores all --out reports/bench/models_omp_active.json
     python -m pipelines.bench omp                 # reports/bench/omp.json: training speed per OpenMP wait policy
+    python -m pipelines.bench sentence            # reports/bench/sentence.json: the sentence model per backend
+
+``sentence`` loads the bundled all-MiniLM-L6-v2 with each backend of
+:func:`pipelines.planning.retrieval.load_sentence_model` (``light``, ``sentence_transformers``) in a fresh
+process each: seconds to import and load, to encode the first text, ms per text (a 16-token instruction and a
+256-token document), whether torch got imported, and the largest difference between the two backends' vectors.
 
 ``sim`` measures render frames/s per camera (RGB and segmentation), physics steps/s, and oracle
 episodes/s (and mean score) per task of every suite, all in one process pinned to one core
@@ -237,10 +243,51 @@ def bench_omp(rounds: int = 2, steps: int = 8) -> dict[str, Any]:
     return {"samples_per_s": table, "fastest": best, "rounds": rounds, "steps": steps}
 
 
+_SENTENCE_PROBE = """
+import json, sys, time
+t0 = time.perf_counter()
+from pipelines.planning.retrieval import embed, load_sentence_model
+m = load_sentence_model("cpu", sys.argv[1])
+t1 = time.perf_counter()
+short, long = sys.argv[2], sys.argv[3]
+embed(m, [short])
+t2 = time.perf_counter()
+def per_text(text, n):
+    t = time.perf_counter()
+    for k in range(n):
+        embed(m, [text + " " * (k % 2)])  # no cache anywhere: the same sentence, re-encoded
+    return 1000 * (time.perf_counter() - t) / n
+out = {"import_and_load_s": round(t1 - t0, 3), "first_encode_s": round(t2 - t1, 3),
+       "ms_per_instruction": round(per_text(short, 40), 2), "ms_per_document": round(per_text(long, 5), 2),
+       "torch_imported": "torch" in sys.modules, "vector": embed(m, [short, long]).tolist()}
+print(json.dumps(out))
+"""
+
+
+def bench_sentence() -> dict[str, Any]:
+    """The sentence model per backend, each in a fresh process (import costs are what this measures)."""
+    import subprocess
+
+    import numpy as np
+
+    short = "put the red swirl block into the yellow bowl, then restore it"
+    long = " ".join(["rotate the green paisley letter G by 120 degrees and put it on the pallet"] * 30)
+    res: dict[str, Any] = {}
+    for backend in ("light", "sentence_transformers"):
+        out = subprocess.run([sys.executable, "-c", _SENTENCE_PROBE, backend, short, long], capture_output=True,
+                             text=True, cwd=str(ROOT))
+        if out.returncode:
+            raise RuntimeError(f"bench sentence ({backend}) failed:\n{out.stderr[-2000:]}")
+        res[backend] = json.loads(out.stdout.strip().splitlines()[-1])
+    a, b = (np.asarray(res[k].pop("vector"), np.float32) for k in ("light", "sentence_transformers"))
+    return {"backends": res, "max_abs_difference": float(np.abs(a - b).max()),
+            "cosine_min": float((a * b).sum(1).min())}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pipelines.bench", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=["sim", "planning", "data", "models", "eval", "omp"])
+    ap.add_argument("what", choices=["sim", "planning", "data", "models", "eval", "omp", "sentence"])
     ap.add_argument("--episodes", type=int, default=20, help="oracle episodes per task (sim)")
     ap.add_argument("--tasks", default="", help="comma list of tasks (sim; default all)")
     ap.add_argument("--suites", default="", help="comma list of suites (sim; default all)")
@@ -264,6 +311,8 @@ def main(argv: list[str] | None = None) -> int:
         result = {"benchmark": "eval", **meta, **bench_eval(max(1, args.episodes // 5), args.agent)}
     elif args.what == "planning":
         result = {"benchmark": "planning", **meta, **bench_planning()}
+    elif args.what == "sentence":
+        result = {"benchmark": "sentence", **meta, **bench_sentence()}
     elif args.what == "omp":
         result = {"benchmark": "omp", **meta, **bench_omp(rounds=max(2, args.episodes // 10))}
     elif args.what == "models":

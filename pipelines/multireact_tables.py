@@ -115,16 +115,18 @@ def compute_row(agent: str, seconds: Sequence[float], budget_s: float = COMPUTE_
             f"{100 * float((x <= budget_s).mean()):.1f}%"]
 
 
-def episode_compute(run_dir: Path, trace: str, field: str = "cpu_s") -> float | None:
-    """An episode's compute outside the simulator: the sum of its trace steps' ``field`` (``cpu_s``, the
-    process's CPU seconds; ``compute_s``, wall seconds; a trace written before ``cpu_s`` existed falls
-    back to ``compute_s``). None when the run has no trace for it."""
+def episode_compute(run_dir: Path, trace: str) -> tuple[float, float] | None:
+    """An episode's compute outside the simulator, (CPU, wall) seconds: the sums of its trace steps' ``cpu_s``
+    (the process's CPU time) and ``compute_s`` (wall time); a trace written before ``cpu_s`` existed counts its
+    ``compute_s`` for both. None when the run has no trace for it."""
     import json
 
     if not trace or not (run_dir / trace).is_file():
         return None
     steps = [json.loads(line) for line in (run_dir / trace).read_text().splitlines() if line.strip()]
-    return sum(float(s.get(field, s.get("compute_s")) or 0.0) for s in steps)
+    wall = [float(s.get("compute_s") or 0.0) for s in steps]
+    cpu = [float(s["cpu_s"]) if s.get("cpu_s") is not None else w for s, w in zip(steps, wall, strict=True)]
+    return sum(cpu), sum(wall)
 
 
 def compute_table(suite_root: Path, runs: dict[str, Run], budget_s: float = COMPUTE_BUDGET_S) -> Table | None:
@@ -139,11 +141,9 @@ def compute_table(suite_root: Path, runs: dict[str, Run], budget_s: float = COMP
         run = runs.get(a)
         if run is None or "trace" not in run.df:
             continue
-        traces = run.df["trace"].fillna("")
-        got = [c for c in (episode_compute(suite_root / a, tr) for tr in traces) if c is not None]
-        wall = [c for c in (episode_compute(suite_root / a, tr, "compute_s") for tr in traces) if c is not None]
+        got = [c for c in (episode_compute(suite_root / a, tr) for tr in run.df["trace"].fillna("")) if c is not None]
         if got:
-            t.rows.append([*compute_row(a, got, budget_s), f"{max(wall):.2f}"])
+            t.rows.append([*compute_row(a, [cpu for cpu, _ in got], budget_s), f"{max(w for _, w in got):.2f}"])
     if not t.rows:
         return None
     t.notes.append("The simulator's own time (sim_s in the traces, and its CPU time) is left out, as in the "
