@@ -36,6 +36,7 @@ Example::
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -191,3 +192,18 @@ class MeanPoolingBert:
         return (f"MeanPoolingBert(layers={self.layers}, dim={self.dim}, heads={self.heads}, "
                 f"max_seq_length={self.max_seq_length})")
 
+
+def _self_check() -> None:  # pragma: no cover - `python -m pipelines.planning.sentence_encoder`
+    import time
+
+    from pipelines.models.tokenizer import minilm_path
+
+    t0 = time.time()
+    enc = MeanPoolingBert.from_folder(minilm_path())
+    v = enc.encode(["put the red block in the bowl"])
+    print(f"{enc}: loaded and encoded in {time.time() - t0:.2f} s; norm {float(np.linalg.norm(v)):.4f}; "
+          f"{math.prod(v.shape)} values")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    _self_check()
