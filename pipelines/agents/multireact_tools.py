@@ -272,13 +272,49 @@ class LearnedReward:
                 raise FileNotFoundError(f"reward model {self.model} not found (stage train_reward)")
             self._net = RewardModel.from_pretrained(self.model)
 
+    #: frames whose tower features are kept (the loop's start frame, and the last few current ones)
+    cache_frames = 4
+
     def __call__(self, env: Any, k: int, captions: list[str], start: np.ndarray | None = None) -> float:
-        from pipelines.models.reward import sentence_reward
+        from pipelines.models.reward import reward_rule, sentence_reward
 
         if not 0 <= k < len(captions):
             raise ValueError(f"the reward has no sub-instruction {k} (captions 0..{len(captions) - 1})")
         self.warm()
-        return float(sentence_reward(start, env.world.render("top"), captions[k], len(captions), self._net))
+        net, frame = self._net, env.world.render("top")
+        if not (net.caches_features and net.config.frames == 2 and net.config.condition == "sentence"):
+            return float(sentence_reward(start, frame, captions[k], len(captions), net))
+        # the same sums as sentence_reward, with each frame's (frozen) tower features computed once: a
+        # sub-goal's start frame is judged against every retry, and each frame after an act becomes the
+        # next sub-goal's start (towers of hanoi: ~18 calls, 28 of their 68 ms each the tower on a frame
+        # seen before)
+        import torch
+
+        (pos,), (neg,) = net.assertions([captions[k]])
+        feats = torch.stack([self._features(frame if start is None else start), self._features(frame)])
+        with torch.no_grad():
+            s = net.pair_scores(feats[None], [pos], [neg], [captions[k]])[0]
+        return reward_rule(float(s[0]), float(s[1]), len(captions))
+
+    def _features(self, image: np.ndarray):
+        """The reward tower's features of one (H, W, 3) frame, from a small cache keyed by its bytes."""
+        import hashlib
+        from collections import OrderedDict
+
+        import torch
+
+        from pipelines.models.reward import _image
+
+        cache = self.__dict__.setdefault("_cache", OrderedDict())
+        key = hashlib.blake2b(np.ascontiguousarray(image).tobytes(), digest_size=16).hexdigest()
+        if key in cache:
+            cache.move_to_end(key)
+            return cache[key]
+        with torch.no_grad():
+            cache[key] = self._net.pixel_values(_image(image, "reward frame")[None])[0]
+        while len(cache) > self.cache_frames:
+            cache.popitem(last=False)
+        return cache[key]
 
 
 REWARDS = {"ground_truth": GroundTruthReward, "learned": LearnedReward}

@@ -15,7 +15,8 @@ detections into objects and table positions with the camera model.
 * ``objects``: the per-object metadata of what the image shows (VIMA's observation gives
   name, texture and pose per object; we add the shape, the description, the ground-truth
   box and the world bounds). These are ground truth: only the ground-truth perceptor reads them,
-  learned and classical perceptors must use the pixels alone.
+  learned and classical perceptors must use the pixels alone (the program API gives them an
+  empty context: only a perceptor with ``reads_metadata = True`` sees the metadata).
 
 Example:
     >>> import numpy as np
@@ -95,6 +96,11 @@ class Perceptor(Protocol):
     """Finds what a text query names in an image."""
 
     name: str
+
+    # Optional: ``describe(image, context) -> list[Detection]``, every object the image shows,
+    # each labelled so that ``locate`` finds it again (the program API reads prompt images with it
+    # and falls back to ``locate(image, "all objects", context)``); ``reads_metadata = True`` to be
+    # given the simulator's metadata (the ground truth only).
 
     def locate(self, image: np.ndarray, query: str, context: PerceptionContext) -> list[Detection]:
         """Detections of every object ``query`` names in ``image`` (H, W, 3 uint8), best

@@ -17,6 +17,12 @@ of the catalogue's words, in the order they appear) and finds it in the image:
 Relations ("to the left of ..."), ordinals and knowledge references are not understood: the
 head phrase alone is matched, as a detector + CLIP pipeline would. That is the expected gap.
 
+``describe(image)`` names every candidate in its own words, so that ``locate`` finds it again
+on another image (the program API reads a prompt image this way): the catalogue texture whose
+colour histogram overlaps the candidate's most, and the shape family's representative word
+(:data:`FAMILY_WORD`: "block" for any solid shape, "cross" for any thin one ...). The words are
+the heuristics' vocabulary, not the object's true name: a red triangle is a "red block" to it.
+
 Example:
     >>> import numpy as np
     >>> img = np.zeros((128, 256, 3), np.uint8); img[:] = (198, 183, 158)
@@ -26,6 +32,8 @@ Example:
     [(150.0, 60.0, 170.0, 80.0)]
     >>> len(p.locate(img, "all objects", None)), p.locate(img, "the green heart", None)
     (2, [])
+    >>> [d.label for d in p.describe(img)]
+    ['red block', 'blue block']
 """
 
 from __future__ import annotations
@@ -36,7 +44,7 @@ from functools import lru_cache
 import numpy as np
 
 from pipelines.perception.base import Detection, PerceptionContext
-from pipelines.perception.ground_truth import _shape_phrases, _texture_phrases, normalise, phrase_pattern
+from pipelines.perception.ground_truth import _shape_phrases, _texture_phrases, normalise, parse_query, phrase_pattern
 from pipelines.sim import textures as tex
 from pipelines.sim.shapes import SHAPES
 
@@ -51,6 +59,9 @@ FAMILY = {**{n: "thin" for n in SHAPES if n.startswith("letter_")},
           "heart": "solid", "pentagon": "solid", "hexagon": "solid", "round": "solid", "diamond": "solid",
           "ring": "hollow", "frame": "hollow_base", "bowl": "base", "pan": "base", "container": "base",
           "square": "base", "pallet": "base"}
+
+#: family -> the shape word :meth:`ClassicalPerceptor.describe` writes for it (a shape of that family)
+FAMILY_WORD = {"thin": "cross", "solid": "block", "hollow": "ring", "base": "container", "hollow_base": "frame"}
 
 
 @lru_cache(maxsize=1)
@@ -172,6 +183,11 @@ def shape_score(c: Candidate, shape: str) -> float:
     return 0.5
 
 
+def _family_score(c: Candidate, family: str) -> float:
+    """:func:`shape_score` of the family's representative word (ties go to the earlier family)."""
+    return shape_score(c, FAMILY_WORD[family])
+
+
 @dataclass(frozen=True)
 class HeadPhrase:
     """What the classical perceptor understood of a query."""
@@ -221,9 +237,25 @@ class ClassicalPerceptor:
     def __init__(self, min_colour: float = 0.3, min_area: int = 12, fg_distance: float = 40.0):
         self.min_colour, self.min_area, self.fg_distance = min_colour, min_area, fg_distance
 
+    def describe(self, image: np.ndarray, context: PerceptionContext | None = None) -> list[Detection]:
+        """Every candidate in ``image``, largest first, labelled in the heuristics' own words (see
+        the module docstring): "{best-matching texture} {its shape family's word}"."""
+        if image is None:
+            return []
+        out = []
+        for c in sorted(candidates(image, self.min_area, self.fg_distance), key=lambda c: -c.area):
+            texture, _ = max(((name, float(np.minimum(c.hist, texture_hist(name)).sum()))
+                              for name in tex.TEXTURES), key=lambda kv: kv[1])
+            family = max(FAMILY_WORD, key=lambda f: _family_score(c, f))
+            out.append(Detection(c.box, 1.0, f"{tex.get_texture(texture).display} {FAMILY_WORD[family]}", None))
+        return out
+
     def locate(self, image: np.ndarray, query: str, context: PerceptionContext | None = None) -> list[Detection]:
         if image is None or not isinstance(query, str) or not query.strip():
             return []
+        q = parse_query(query)
+        if q.everything and not (q.textures or q.shapes or q.unknown):  # "all objects": each in words
+            return self.describe(image, context)                       # that locate finds again
         head = parse_head(query)
         cands = candidates(image, self.min_area, self.fg_distance)
         scored = []

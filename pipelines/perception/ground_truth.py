@@ -136,6 +136,8 @@ class GroundTruthPerceptor:
     """
 
     name = "ground_truth"
+    #: the program API shows this perceptor the simulator's per-object metadata (no other perceptor)
+    reads_metadata = True
 
     def locate(self, image: np.ndarray | None, query: str, context: PerceptionContext) -> list[Detection]:
         if not isinstance(query, str) or not query.strip():

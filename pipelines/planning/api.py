@@ -14,8 +14,14 @@ What a program sees:
   ask :func:`position` for where one is now. Positions are table metres, yaw in degrees
   (counter-clockwise seen from the top camera); image up = +x (north), image left = +y (west).
 * objects come from the perceptor: ``locate(query)`` asks it for the query in the current top
-  image; prompt placeholders are resolved by asking it what their images show and then
-  finding that description on the table (never from hidden indices).
+  image; prompt placeholders are resolved by asking it what their images show (its
+  ``describe``) and then finding that description on the table (never from hidden indices).
+* what the simulator knows reaches a perceptor only when it declares ``reads_metadata`` (the
+  ground truth). Any other perceptor gets an empty :class:`PerceptionContext` and the API
+  fills in what it cannot say from the pixels: a grasp point on the object's non-table pixels
+  (not its box centre, which is bare table inside a frame), a prompt scene's turn by fitting
+  one footprint onto the other, and ids that follow an object to where a program put it. Its
+  objects have yaw 0 and height nan (unknown), and no chain.
 * bad arguments, unknown placeholders and objects that cannot be found raise
   :class:`ProgramError` (the sandbox reports it as a runtime error).
 * actions return True while the episode goes on. Once it has ended (success, failure or the
@@ -46,6 +52,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from pipelines.perception.base import Detection, ObjectInfo, PerceptionContext, Perceptor
+from pipelines.perception.classical import TABLE_RGB
 from pipelines.perception.ground_truth import normalise, parse_query
 from pipelines.sim import textures as tex
 from pipelines.sim.shapes import get_shape
@@ -54,6 +61,7 @@ from pipelines.sim.world import TETHER
 __all__ = ["ACTION_NAMES", "FUNCTIONS", "Obj", "ProgramAPI", "ProgramError", "api_docs"]
 
 SUCTION_RADIUS = 0.012  # effectors.py: the cup's disc
+TABLE_DISTANCE = 40.0  # RGB distance from the table's colour beyond which a pixel shows an object
 DIRECTIONS = {"north": (1.0, 0.0), "south": (-1.0, 0.0), "west": (0.0, 1.0), "east": (0.0, -1.0)}
 DIRECTION_WORDS = {"up": "north", "down": "south", "left": "west", "right": "east", "top": "north",
                    "bottom": "south"}
@@ -144,6 +152,9 @@ class ProgramAPI:
         if getattr(self.base, "episode", None) is None or getattr(self.base, "world", None) is None:
             raise ValueError("ProgramAPI needs an env that has been reset")
         self.perceptor = perceptor
+        #: only a perceptor that declares ``reads_metadata`` (the ground truth) is shown the simulator's
+        #: per-object metadata and segmentation; every other one gets an empty context, pixels only
+        self._reads_metadata = bool(getattr(perceptor, "reads_metadata", False))
         self._obs = obs if obs is not None else self._observe()
         self.last_info: dict[str, Any] = dict(info or {})
         self._assets: dict[str, dict] | None = (info or {}).get("prompt_assets")
@@ -151,7 +162,7 @@ class ProgramAPI:
         self._version = 0  # bumped by every action: invalidates the scene cache
         self._scene: tuple[int, PerceptionContext] | None = None
         self._located: tuple[int, dict[str, list[Obj]]] = (-1, {})  # _locate's memo for one version
-        self._tracks: dict[int, tuple[str, float, float]] = {}  # id -> label, x, y (no-index perceptors)
+        self._tracks: dict[int, tuple[str, tuple[float, ...]]] = {}  # id -> label, box (no-index perceptors)
         self._start = {o.id: o for o in self.all_objects()}
 
     # ------------------------------------------------------------------ sandbox wiring
@@ -242,10 +253,13 @@ class ProgramAPI:
             objects.append(ObjectInfo(i, m["shape"], m["texture"], m["description"], box, (x, y, z, yaw), aabb))
         return PerceptionContext("top", None, tuple(objects))
 
-    def _seen_in(self, image: np.ndarray, ctx: PerceptionContext, query: str = "all objects") -> list[_Seen]:
-        """What the perceptor finds in an image, with where the image shows each object."""
+    def _seen_in(self, image: np.ndarray, ctx: PerceptionContext) -> list[_Seen]:
+        """What the perceptor says an image shows (its ``describe``, else its answer to "all
+        objects"), with where the image shows each object."""
+        describe = getattr(self.perceptor, "describe", None)
+        dets = describe(image, ctx) if callable(describe) else self.perceptor.locate(image, "all objects", ctx)
         out = []
-        for det in self.perceptor.locate(image, query, ctx):
+        for det in dets:
             info = ctx.object(det.object_index) if det.object_index is not None else None
             if info is not None:
                 x, y, _, yaw = info.pose
@@ -258,7 +272,8 @@ class ProgramAPI:
 
     def _asset_seen(self, placeholder: Any) -> tuple[str, list[_Seen], dict]:
         asset, spec = self._asset(placeholder)
-        return spec.kind, self._seen_in(asset["rgb_top"], self._asset_context(asset, spec)), asset
+        ctx = self._asset_context(asset, spec) if self._reads_metadata else PerceptionContext("top")
+        return spec.kind, self._seen_in(asset["rgb_top"], ctx), asset
 
     # ------------------------------------------------------------------ objects
     def _make_obj(self, det: Detection, ctx: PerceptionContext) -> Obj:
@@ -274,20 +289,30 @@ class ProgramAPI:
         shape = get_shape(q.shapes[0]) if len(q.shapes) == 1 else None
         texture = tex.get_texture(q.textures[0]).display if q.textures else ""
         x, y = (float(v) for v in self._camera.pixel_to_table(np.array([det.centre]))[0])
-        return Obj(self._track(det.label, x, y), det.label, shape.display if shape else "", texture, x, y, 0.0,
+        return Obj(self._track(det.label, det.box), det.label, shape.display if shape else "", texture, x, y, 0.0,
                    tuple(det.box), math.nan, (shape.profile or "") if shape else "")
 
-    def _track(self, label: str, x: float, y: float) -> int:
-        """A stable id for a detection without an object index: the nearest track of the same label."""
-        best, best_d = None, 0.06
-        for k, (lab, tx, ty) in self._tracks.items():
-            d = math.hypot(tx - x, ty - y)
-            if lab == label and d < best_d:
-                best, best_d = k, d
+    def _track(self, label: str, box: Sequence[float]) -> int:
+        """A stable id for a detection without an object index: the track whose last box it
+        overlaps most (IoU >= 0.3; the same label wins a tie), else a new one. Boxes, not
+        centres: a block resting in a frame shares the frame's centre, not its box; and not
+        labels alone: two queries may name one object differently ("red block", "all objects")."""
+        best, best_key = None, (0.3, False)
+        for k, (lab, tbox) in self._tracks.items():
+            key = (float(_box_iou(box, tbox)), lab == label)
+            if key >= best_key:
+                best, best_key = k, key
         if best is None:
             best = 1000 + len(self._tracks)
-        self._tracks[best] = (label, x, y)
+        self._tracks[best] = (label, tuple(float(v) for v in box))
         return best
+
+    def _move_track(self, track: int, start: np.ndarray, end: np.ndarray) -> None:
+        """Shift a track's box by the image displacement of a table move from ``start`` to ``end``."""
+        label, box = self._tracks[track]
+        (u0, v0), (u1, v1) = self._camera.table_to_pixel(np.array([start, end], dtype=float))
+        du, dv = float(u1 - u0), float(v1 - v0)
+        self._tracks[track] = (label, (box[0] + du, box[1] + dv, box[2] + du, box[3] + dv))
 
     def _locate(self, query: str) -> list[Obj]:
         """What the perceptor finds for ``query`` in the current image, memoised until the next
@@ -297,7 +322,7 @@ class ProgramAPI:
             self._located = (self._version, {})
         hit = self._located[1].get(query)
         if hit is None:
-            ctx = self._scene_context()
+            ctx = self._scene_context() if self._reads_metadata else PerceptionContext("top")
             hit = [self._make_obj(d, ctx) for d in self.perceptor.locate(self._obs["rgb_top"], query, ctx)]
             self._located[1][query] = hit
         return list(hit)
@@ -311,9 +336,17 @@ class ProgramAPI:
                 if o.id == obj.id:
                     return o
         else:
+            for o in self._locate("all objects"):  # still on its track (unmoved, or put where the
+                if o.id == obj.id:                  # program put it): no need to ground it again
+                    return o
             cands = [o for o in self._locate(obj.name) if o.id == obj.id] or self._locate(obj.name)
             if cands:
-                return min(cands, key=lambda o: math.hypot(o.x - obj.x, o.y - obj.y))
+                o = min(cands, key=lambda o: math.hypot(o.x - obj.x, o.y - obj.y))
+                if o.id != obj.id:  # it moved off its old box: the object keeps its id (restore,
+                    self._tracks.pop(o.id, None)  # original_position) and its track the new box
+                    self._tracks[obj.id] = (obj.name, o.box)
+                    o = o._replace(id=obj.id)
+                return o
         raise ProgramError(f"the {obj.name} (id {obj.id}) is no longer in view")
 
     def _point(self, target: Any, what: str = "target") -> np.ndarray:
@@ -375,8 +408,10 @@ class ProgramAPI:
         project just off a small object: a rope's 6 mm bead, whose neighbours rule out every
         point nearer its centre, was missed there and nothing was picked)."""
         centre = np.array([o.x, o.y])
+        if o.id >= 1000:  # a perceptor without object indices: no segmentation, no geometry
+            return self._pixel_grasp(o)
         ctx = self._scene_context()
-        info = ctx.object(o.id) if o.id < 1000 else None
+        info = ctx.object(o.id)
         seg = ctx.segmentation
         if info is None or seg is None or not info.aabb:
             return centre
@@ -421,6 +456,48 @@ class ProgramAPI:
             if self._cup_lands_on(p) == o.id:
                 return p
         return pts[order[0]]
+
+    def _footprint(self, image: np.ndarray, box: Sequence[float]) -> np.ndarray:
+        """(N, 2) table points of the pixels in ``box`` that are not table colour (an object's top
+        as the image shows it, for a perceptor that gives boxes only)."""
+        img = np.asarray(image)[..., :3].astype(np.float32)
+        H, W = img.shape[:2]
+        c1, r1 = max(0, int(math.floor(box[0]))), max(0, int(math.floor(box[1])))
+        c2, r2 = min(W, int(math.ceil(box[2]))), min(H, int(math.ceil(box[3])))
+        if c2 <= c1 or r2 <= r1:
+            return np.zeros((0, 2))
+        fg = np.sqrt(((img[r1:r2, c1:c2] - np.asarray(TABLE_RGB, np.float32)) ** 2).sum(-1)) > TABLE_DISTANCE
+        rows, cols = np.nonzero(fg)
+        return np.asarray(self._camera.pixel_to_table(np.column_stack([cols + c1 + 0.5, rows + r1 + 0.5])), float)
+
+    def _pixel_grasp(self, o: Obj) -> np.ndarray:
+        """Where to lower the cup on an object known only by its box, from the top image's pixels:
+        the pixel nearest the box centre that is not table colour and whose cup disc (the cup's
+        radius in pixels) is all non-table, else the nearest non-table pixel, else the centre. The
+        centre of a frame, a ring or a letter's box is often bare table, where the cup picks nothing."""
+        centre = np.array([o.x, o.y])
+        img = np.asarray(self._obs["rgb_top"])[..., :3].astype(np.float32)
+        H, W = img.shape[:2]
+        x1, y1, x2, y2 = o.box
+        c1, r1 = max(0, int(math.floor(x1))), max(0, int(math.floor(y1)))
+        c2, r2 = min(W, int(math.ceil(x2))), min(H, int(math.ceil(y2)))
+        if c2 <= c1 or r2 <= r1:
+            return centre
+        fg = np.sqrt(((img[r1:r2, c1:c2] - np.asarray(TABLE_RGB, np.float32)) ** 2).sum(-1)) > TABLE_DISTANCE
+        if not fg.any():
+            return centre
+        cam = self._camera
+        (ax, ay), (bx, by) = cam.pixel_to_table(np.array([[0.0, 0.0], [1.0, 0.0]]))
+        px = max(1, int(round(SUCTION_RADIUS / max(1e-6, math.hypot(bx - ax, by - ay)))))
+        from scipy import ndimage
+
+        inner = ndimage.binary_erosion(fg, structure=np.ones((2 * px + 1, 2 * px + 1)), border_value=0)
+        mask = inner if inner.any() else fg
+        rows, cols = np.nonzero(mask)
+        u, v = cols + c1 + 0.5, rows + r1 + 0.5
+        cu, cv = (x1 + x2) / 2, (y1 + y2) / 2
+        k = int(np.argmin((u - cu) ** 2 + (v - cv) ** 2))
+        return np.asarray(cam.pixel_to_table(np.array([[u[k], v[k]]]))[0], dtype=float)
 
     def _cup_lands_on(self, p: np.ndarray) -> int:
         """The object the suction disc, lowered at p, touches first (the highest ray hit over the disc)."""
@@ -507,13 +584,22 @@ class ProgramAPI:
 
     def prompt_rotation(self, before: str, after: str) -> float:
         """Degrees (counter-clockwise, in (-180, 180]) an object turned between two scene placeholders."""
-        (kb, sb, _), (ka, sa, _) = self._asset_seen(before), self._asset_seen(after)
+        (kb, sb, ab), (ka, sa, aa) = self._asset_seen(before), self._asset_seen(after)
         if kb != "scene" or ka != "scene":
             raise ProgramError("prompt_rotation needs two scene placeholders")
-        for s in sb:
-            for t in sa:
-                if t.label == s.label:
-                    return round(_wrap_deg(t.yaw - s.yaw), 3)
+        pairs = [(s, t) for s in sb for t in sa if t.label == s.label]
+        if not pairs and not self._reads_metadata:
+            # a perceptor reading pixels may name a turned object differently in the two images: the
+            # object that turned in place is the pair that stands nearest
+            pairs = sorted(((s, t) for s in sb for t in sa), key=lambda st: math.hypot(st[0].x - st[1].x,
+                                                                                        st[0].y - st[1].y))[:1]
+        for s, t in pairs:
+            if s.index is not None and t.index is not None:
+                return round(_wrap_deg(t.yaw - s.yaw), 3)
+            # a perceptor without poses: turn the one footprint onto the other
+            pa, pb = self._footprint(ab["rgb_top"], s.box), self._footprint(aa["rgb_top"], t.box)
+            if len(pa) >= 3 and len(pb) >= 3:
+                return round(_wrap_deg(footprint_rotation(pa, pb)), 3)
         raise ProgramError(f"no object is shown in both {{{before}}} and {{{after}}}")
 
     # -- finding objects -------------------------------------------------------------
@@ -705,8 +791,11 @@ class ProgramAPI:
         place = dest + np.array([c * off[0] - s * off[1], s * off[0] + c * off[1]])
         cfg = self.base.world.config
         place = np.clip(place, [cfg.workspace_x[0], cfg.workspace_y[0]], [cfg.workspace_x[1], cfg.workspace_y[1]])
-        return self._act({"primitive": "pick_place", "pose0": [float(g[0]), float(g[1])],
-                          "pose1": [float(place[0]), float(place[1])], "rotation": rot})
+        going = self._act({"primitive": "pick_place", "pose0": [float(g[0]), float(g[1])],
+                           "pose1": [float(place[0]), float(place[1])], "rotation": rot})
+        if o.id in self._tracks:  # a perceptor without indices: the track follows the object to where
+            self._move_track(o.id, g, place)  # it was put, so the next image's detection there keeps its id
+        return going
 
     def rotate(self, obj: Obj, degrees: float) -> bool:
         """Turn obj in place by degrees (counter-clockwise seen from above)."""
@@ -732,6 +821,43 @@ class ProgramAPI:
             raise ProgramError(f"the {o.name} was not on the table at the start")
         s = self._start[o.id]
         return self.pick_place(o, (s.x, s.y), _wrap_deg(s.yaw - o.yaw))
+
+
+def footprint_rotation(a: np.ndarray, b: np.ndarray, step_deg: float = 2.0) -> float:
+    """Degrees (counter-clockwise) that turn point set ``a`` (N, 2) onto ``b`` (M, 2) about their
+    centroids: the angle of least symmetric mean nearest-neighbour distance, searched every
+    ``step_deg`` degrees. Up to the shape's own symmetry (a block's 90 degrees), which the task's
+    check allows too.
+
+    >>> sq = np.array([[x, y] for x in np.linspace(0, .04, 9) for y in np.linspace(0, .01, 3)])
+    >>> t = math.radians(30); rot = np.array([[math.cos(t), -math.sin(t)], [math.sin(t), math.cos(t)]])
+    >>> round(footprint_rotation(sq, sq @ rot.T)) % 180
+    30
+    """
+    from scipy.spatial import cKDTree
+
+    a = np.asarray(a, float)[:, :2] - np.asarray(a, float)[:, :2].mean(0)
+    b = np.asarray(b, float)[:, :2] - np.asarray(b, float)[:, :2].mean(0)
+    tb = cKDTree(b)
+    best, best_cost = 0.0, math.inf
+    for deg in np.arange(0.0, 360.0, step_deg):
+        t = math.radians(deg)
+        r = a @ np.array([[math.cos(t), math.sin(t)], [-math.sin(t), math.cos(t)]])
+        cost = tb.query(r)[0].mean() + cKDTree(r).query(b)[0].mean()
+        if cost < best_cost - 1e-12:
+            best, best_cost = float(deg), cost
+    return best
+
+
+def _box_iou(a: Sequence[float], b: Sequence[float]) -> float:
+    """IoU of two [x1, y1, x2, y2] boxes."""
+    iw = min(a[2], b[2]) - max(a[0], b[0])
+    ih = min(a[3], b[3]) - max(a[1], b[1])
+    if iw <= 0 or ih <= 0:
+        return 0.0
+    inter = iw * ih
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union if union > 0 else 0.0
 
 
 def _luminance(image: np.ndarray, box: Sequence[float], mask: np.ndarray | None = None) -> float:

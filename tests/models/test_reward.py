@@ -360,3 +360,42 @@ def test_renaming_moves_the_pooler_tags_and_resets():
         m.base.vision_model.renaming = {"texture": torch.tensor([0, 2, 1])}
         swapped = m.image_embeds(b["pixel_values"], b["sentence"])
     assert not torch.allclose(plain, swapped)
+
+
+def test_the_loops_reward_tool_computes_each_frames_tower_once_and_scores_as_sentence_reward(tmp_path):
+    from types import SimpleNamespace
+
+    from pipelines.agents.multireact_tools import LearnedReward
+
+    cfg = RewardConfig(image_size=IMAGE, vision_source="scratch", vision=TINY_VISION, pooler=TINY_POOLER,
+                       text=TINY_TEXT, projection_dim=16, change_cells=4)
+    torch.manual_seed(0)
+    net = RewardModel(cfg, build_tokenizer(cfg, ASSERTIONS + ["put the red block into the blue bowl", "not"])).eval()
+    assert net.caches_features and net.config.frames == 2
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 256, (*IMAGE, 3), dtype=np.uint8) for _ in range(3)]
+    now = {"frame": frames[1]}
+    env = SimpleNamespace(world=SimpleNamespace(render=lambda camera: now["frame"]))
+    tool = LearnedReward(str(tmp_path / "unused"))
+    tool._net = net
+    towers = []
+    real = net.pixel_values
+    net.pixel_values = lambda x: towers.append(len(x)) or real(x)
+    caps = ["put the red block into the blue bowl", "put the red block into the blue bowl"]
+    calls = ((frames[0], frames[1]), (frames[0], frames[2]), (frames[2], frames[2]), (None, frames[1]))
+    got = []
+    for start, frame in calls:
+        now["frame"] = frame
+        got.append(tool(env, 1, caps, start=start))
+    net.pixel_values = real
+    assert towers == [1, 1, 1]  # three distinct frames: one tower pass each, however often they are judged
+    assert got == [sentence_reward(start, frame, caps[1], 2, model=net) for start, frame in calls]
+    # the scores themselves, not only the decision: the cached features give sentence_reward's sums
+    (p,), (q,) = net.assertions(caps[:1])
+    with torch.no_grad():
+        cached = net.pair_scores(torch.stack([tool._features(frames[0]), tool._features(frames[2])])[None], [p], [q],
+                                 caps[:1])
+        direct = net.pair_scores(net.pixel_values(torch.stack([torch.from_numpy(f).permute(2, 0, 1).float() / 255
+                                                               for f in (frames[0], frames[2])])[None]), [p], [q],
+                                 caps[:1])
+    assert torch.allclose(cached, direct, atol=1e-5)

@@ -199,6 +199,7 @@ class BoxesOnly:
     """The ground truth's boxes and labels, but no object indices (like a learned detector)."""
 
     name = "boxes_only"
+    reads_metadata = True  # it answers from the simulator's metadata, only hiding the indices
 
     def locate(self, image, query, context: PerceptionContext) -> list[Detection]:
         return [Detection(d.box, d.score, d.label, None) for d in GT.locate(image, query, context)]
@@ -220,6 +221,7 @@ class CountingGT:
     """The ground-truth perceptor, counting the images it is asked about."""
 
     name = "counting"
+    reads_metadata = True
 
     def __init__(self):
         self.calls = 0

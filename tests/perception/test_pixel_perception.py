@@ -1,0 +1,222 @@
+"""Perception from pixels alone behind the program API: the tower's objects, ``describe``, and what
+the API fills in for a perceptor that gives boxes only (grasp points, prompt-scene turns, ids that
+follow a moved object), on real rendered episodes."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import pipelines.tasks  # noqa: F401  (registers the environments)
+from pipelines.perception import make_perceptor
+from pipelines.perception.base import Detection, PerceptionContext
+from pipelines.perception.classical import ClassicalPerceptor
+from pipelines.perception.gcmp import GCMPPerceptor
+from pipelines.perception.tower_objects import box_iou, describe, tower_objects
+from pipelines.planning.api import ProgramAPI, footprint_rotation
+from pipelines.sim.shapes import get_shape
+
+GT = make_perceptor("ground_truth")
+CLASSES = {"kind": ["background", "base", "dragged"], "texture": ["background", "red", "blue_swirl", "wooden"],
+           "shape": ["background", "block", "frame", "letter_t"]}
+GRID = (8, 16)
+
+
+@pytest.fixture
+def episode():
+    envs = []
+
+    def make(task: str, seed: int = 0, level: str = "L1", perceptor=GT):
+        env = gym.make(f"vima/{task}-v0", level=level)
+        envs.append(env)
+        obs, info = env.reset(seed=seed)
+        return env.unwrapped, ProgramAPI(env, perceptor, obs, info)
+
+    yield make
+    for env in envs:
+        env.close()
+
+
+class BoxesOnly:
+    """The ground truth's boxes and labels without object indices (a detector that names well)."""
+
+    name = "boxes_only"
+    reads_metadata = True  # answers from the metadata, only hiding the indices
+
+    def locate(self, image, query, context: PerceptionContext) -> list[Detection]:
+        return [Detection(d.box, d.score, d.label, None) for d in GT.locate(image, query, context)]
+
+
+class Spy(ClassicalPerceptor):
+    """The classical perceptor, recording every context the API hands it."""
+
+    def __init__(self):
+        super().__init__()
+        self.contexts: list[PerceptionContext] = []
+
+    def locate(self, image, query, context=None):
+        self.contexts.append(context)
+        return super().locate(image, query, context)
+
+    def describe(self, image, context=None):
+        self.contexts.append(context)
+        return super().describe(image, context)
+
+
+def _logits(objects: list[tuple[list[tuple[int, int]], dict[str, int], tuple[float, float, float, float] | list]]):
+    """Per-cell logits and box regression for objects given as (cells, head -> class, box or per-cell boxes)."""
+    gh, gw = GRID
+    lg = {h: np.full((gh * gw, len(c)), -6.0) for h, c in CLASSES.items()}
+    for h in lg:
+        lg[h][:, 0] = 6.0
+    box = np.zeros((gh * gw, 4))
+    for cells, tags, boxes in objects:
+        for n, (r, c) in enumerate(cells):
+            k = r * gw + c
+            for h, j in tags.items():
+                lg[h][k, 0], lg[h][k, j] = -6.0, 6.0
+            x1, y1, x2, y2 = boxes[n] if isinstance(boxes, list) else boxes
+            box[k] = [(x1 + x2) / 16 - (c + 0.5), (y1 + y2) / 16 - (r + 0.5), math.log((x2 - x1) / 8),
+                      math.log((y2 - y1) / 8)]
+    return lg, box
+
+
+def test_tower_objects_keep_nested_objects_apart_and_join_a_frames_sides():
+    # a frame (ring of cells 1..5 x 2..6, its sides disagreeing about its box) with a red block inside
+    ring = [(r, c) for r in range(1, 6) for c in range(2, 7) if r in (1, 5) or c in (2, 6)]
+    frame_boxes = [(16, 8, 56, 48) if c <= 3 else (24, 8, 64, 48) if c >= 5 else (16, 0, 56, 40) if r <= 2
+                   else (16, 16, 56, 56) for r, c in ring]
+    block = ([(3, 4)], {"kind": 2, "texture": 1, "shape": 1}, (32, 24, 40, 32))
+    lg, box = _logits([(ring, {"kind": 1, "texture": 3, "shape": 2}, frame_boxes), block])
+    objs = tower_objects(lg, box, CLASSES, GRID, stride=8)
+    names = sorted(describe(o.tags) for o in objs)
+    assert names == ["red block", "wooden frame"]
+    frame = next(o for o in objs if o.tags["shape"] == "frame")
+    assert len(frame.cells) == len(ring)
+    assert box_iou(np.array([frame.box]), np.array([[20, 8, 60, 48]]))[0, 0] > 0.7
+    # two blocks of the same tags side by side, each sure of its own box, stay two
+    lg, box = _logits([([(1, 1)], {"kind": 2, "texture": 1, "shape": 1}, (8, 8, 16, 16)),
+                       ([(1, 2)], {"kind": 2, "texture": 1, "shape": 1}, (16, 8, 24, 16))])
+    assert len(tower_objects(lg, box, CLASSES, GRID, stride=8)) == 2
+    lg, box = _logits([])
+    assert tower_objects(lg, box, CLASSES, GRID, stride=8) == []
+    with pytest.raises(ValueError, match="at least one head"):
+        tower_objects({}, None, CLASSES, GRID, stride=8)
+
+
+def test_describe_writes_the_catalogues_words():
+    assert describe({"texture": "blue_swirl", "shape": "letter_t"}) == "blue swirl letter T"
+    assert describe({"texture": "no_such", "colour": "red", "shape": "no_such"}) == "red object"
+
+
+def test_gcmp_perceptor_describes_from_its_towers_heads_in_the_images_pixels():
+    lg, box = _logits([([(2, 3), (2, 4)], {"kind": 2, "texture": 2, "shape": 3}, (24, 16, 40, 24))])
+    tower = SimpleNamespace(config=SimpleNamespace(classes=CLASSES, stride=8), grid=GRID,
+                            dense_logits=lambda cells: {**{h: torch.tensor(v)[None] for h, v in lg.items()},
+                                                        "box": torch.tensor(box)[None]})
+    p = GCMPPerceptor("unused")
+    p._model = SimpleNamespace(vision=tower, config=SimpleNamespace(image_size=(64, 128)),
+                               encode_image=lambda images: torch.zeros(1, 1))
+    image = np.zeros((128, 256, 3), np.uint8)  # twice the model's input: boxes come back scaled
+    dets = p.describe(image)
+    assert [d.label for d in dets] == ["blue swirl letter T"] and dets[0].object_index is None
+    assert np.allclose(dets[0].box, (48, 32, 80, 48), atol=0.5)
+    assert [d.label for d in p.locate(image, "all objects")] == ["blue swirl letter T"]  # lists the table
+    tower.config.classes = {}  # a published tower without dense heads: nothing to say
+    assert p.describe(image) == []
+
+
+def test_classical_describe_round_trips_through_its_own_locate(episode):
+    hits = total = 0
+    p = ClassicalPerceptor()
+    for seed in range(4):
+        env, api = episode("visual_manipulation", seed=seed)
+        img = api.get_image()
+        dets = p.describe(img)
+        assert len(dets) == len(api.all_objects())  # the L1 objects stand apart
+        labels = [d.label for d in dets]
+        for d in dets:
+            if labels.count(d.label) > 1:
+                continue
+            total += 1
+            found = p.locate(img, d.label)
+            hits += bool(found) and found[0].box == d.box
+    assert total >= 8 and hits == total
+
+
+def test_a_pixel_perceptor_sees_no_metadata_and_still_solves_the_task(episode):
+    spy = Spy()
+    for seed in range(3):
+        env, api = episode("visual_manipulation", seed=seed, perceptor=spy)
+        truth = ProgramAPI(env, GT)
+        p = env.episode.params
+        dragged, base = api.get_prompt_object("dragged"), api.get_prompt_object("base")
+        assert dragged.id >= 1000 and dragged.id != base.id
+        real = truth.get_prompt_object("dragged")
+        assert math.hypot(dragged.x - real.x, dragged.y - real.y) < 0.02, p
+        api.pick_place(dragged, base)
+        assert api.last_info["outcome"] == "success"
+    assert spy.contexts and all(c.objects == () and c.segmentation is None for c in spy.contexts)
+
+
+def test_the_grasp_lands_on_the_objects_pixels_not_its_box_centre(episode):
+    for seed in range(30):
+        env, api = episode("visual_manipulation", seed=seed, perceptor=BoxesOnly())
+        frames = [o for o in api.all_objects() if o.shape == "frame"]
+        if frames:
+            break
+    assert frames, "no frame as the base in 30 seeds of visual_manipulation"
+    frame = frames[0]
+    seg = env.world.segmentation("top")
+    cam = env.world.camera("top")
+    index = next(o.id for o in ProgramAPI(env, GT).all_objects() if o.shape == "frame")
+    (u, v), = cam.table_to_pixel(np.array([[frame.x, frame.y]]))
+    assert seg[int(v), int(u)] != index  # the box centre is bare table inside the frame
+    (gu, gv), = cam.table_to_pixel(api._grasp(frame)[None])
+    assert seg[int(gv), int(gu)] == index
+
+
+def test_prompt_rotation_from_the_footprints_matches_the_poses(episode):
+    """8 of these 9 pairs within 6 degrees; the miss: a camouflage letter G (60 read as 90 degrees),
+    whose texture has table-like patches and whose shape is nearly a ring."""
+    good = []
+    for seed in range(3):
+        env, api = episode("twist", seed=seed, perceptor=BoxesOnly())
+        truth = ProgramAPI(env, GT)
+        for k in (1, 2, 3):
+            a, b = truth.prompt_rotation(f"before_{k}", f"after_{k}"), api.prompt_rotation(f"before_{k}", f"after_{k}")
+            shape = truth._asset_seen(f"before_{k}")[1][0]
+            period = get_shape(next(o.shape for o in truth.base.episode.objects
+                                    if o.description == shape.label)).symmetry or 360.0
+            d = (a - b + period / 2) % period - period / 2
+            good.append(abs(d) <= 6.0)
+    assert sum(good) >= 8, good
+
+
+def test_footprint_rotation_recovers_a_turn_of_an_asymmetric_shape():
+    pts = np.array([[x, 0.0] for x in np.linspace(0, 0.05, 11)] + [[0.0, y] for y in np.linspace(0, 0.03, 7)])
+    for deg in (0, 45, 130, -100):
+        t = math.radians(deg)
+        rot = pts @ np.array([[math.cos(t), math.sin(t)], [-math.sin(t), math.cos(t)]])
+        got = footprint_rotation(pts, rot + 0.3)
+        assert abs((got - deg + 180) % 360 - 180) <= 2.0
+
+
+def test_an_objects_id_follows_it_to_where_the_program_put_it(episode):
+    env, api = episode("visual_manipulation", seed=1, perceptor=BoxesOnly())
+    dragged = api.get_prompt_object("dragged")
+    start = (dragged.x, dragged.y)
+    spot = api.free_spot(dragged, avoid=[api.get_prompt_object("base")], margin=0.2)
+    api.pick_place(dragged, spot)
+    assert api.last_info["outcome"] == "ongoing"
+    ids = [o.id for o in api.all_objects()]
+    assert dragged.id in ids and len(set(ids)) == len(ids)
+    assert math.dist(api.position(dragged), spot) < 0.03
+    assert api.original_position(dragged) == start
+    api.restore(dragged)
+    assert math.dist(api.position(dragged), start) < 0.03
