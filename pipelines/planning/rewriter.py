@@ -109,6 +109,10 @@ class Rewriter(ABC):
         return type(self).__name__
 
 
+#: nouns that name an object only with a texture or shape word before them ("the red object")
+GENERIC_NOUNS = frozenset({"object", "objects"})
+
+
 class OfflineRewriter(Rewriter):
     """Deterministic rewriter: masks vocabulary spans and bracketed placeholders.
 
@@ -120,6 +124,7 @@ class OfflineRewriter(Rewriter):
       (hyphens count as part of a word, so "L-shaped block" is one term), with an
       optional plural "s"/"es";
     - terms separated only by whitespace merge into one object ("red swirl" + "block");
+    - a generic noun (:data:`GENERIC_NOUNS`) left on its own is not masked ("all objects");
     - the same placeholder or the same span (case-insensitive) keeps the same slot.
     """
 
@@ -177,7 +182,9 @@ class OfflineRewriter(Rewriter):
                 spans[-1] = (start, m.end(), ("term", " ".join(text[start:m.end()].lower().split())))
             else:
                 spans.append((m.start(), m.end(), ("term", " ".join(m.group(0).lower().split()))))
-        return spans
+        # a generic noun on its own ("rearrange objects to ...", "all objects with ...") names no object:
+        # masking it made "Rearrange objects to this setup" read like "Put the {object1} ..." to the reranker
+        return [s for s in spans if not (s[2][0] == "term" and s[2][1] in GENERIC_NOUNS)]
 
 
 def normalize_placeholders(template: str) -> str:

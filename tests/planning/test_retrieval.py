@@ -139,6 +139,31 @@ def test_offline_rewriter(instruction, template):
     assert OfflineRewriter(VOCAB).rewrite(instruction) == template
 
 
+def test_a_generic_noun_alone_is_not_an_object_span():
+    """'objects' names no object unless a texture or shape word comes with it; masking it had made
+    "Rearrange objects to this setup: ..." rank 'put the {object1} ... and put it back' first."""
+    from pipelines.planning.rewriter import suite_vocabulary
+
+    r = OfflineRewriter(suite_vocabulary())
+    assert r.rewrite("Rearrange objects to this setup: the dark purple flower at (0.33, -0.40), and then "
+                     "restore.") == "Rearrange objects to this setup: the {object1} at (0.33, -0.40), and then restore."
+    assert r.rewrite("Put all objects with the same texture as {base} into it.") == \
+        "Put all objects with the same texture as {object1} into it."
+    assert r.rewrite("Put the red object into the bowl.") == "Put the {object1} into the {object2}."
+    assert r.rewrite_spans("Put the red objects into the bowl.").slots["object1"] == "red objects"
+
+
+def test_the_suites_rearrange_then_restore_prompt_retrieves_its_program(sentence_model):
+    from pipelines.planning.rewriter import suite_vocabulary
+
+    retriever = Retriever(load_codebase(Path(__file__).parents[2] / "codebase"), RetrievalConfig(),
+                          sentence_model=sentence_model, rewriter=OfflineRewriter(suite_vocabulary()))
+    hits = sorted(retriever.retrieve("Rearrange objects to this setup: the red and yellow stripe pentagon at "
+                                     "(0.48, 0.19), the gray flower at (0.69, 0.02), and then restore."),
+                  key=lambda h: h.rank)
+    assert hits[0].program_id == "rearrange_then_restore"
+
+
 def test_rewriter_spans_and_placeholder_normalisation():
     result = OfflineRewriter(VOCAB).rewrite_spans("Put the red swirl block into the {base}.")
     assert result.slots == {"object1": "red swirl block", "object2": "{base}"}
