@@ -85,8 +85,10 @@ class FixedPromptAgent(RampAgent):
         self.examples, self.matcher = self.suite_sets.get(suite, self._default)
         return super().run_episode(env, obs, info)
 
-    def plan(self, instruction: str, seed: int, images: dict | None = None) -> tuple[str | None, list]:
-        """(program source or None, the fixed examples ranked by how well they match)."""
+    def plan(self, instruction: str, seed: int, images: dict | None = None,
+             template: str | None = None) -> tuple[str | None, list]:
+        """(program source or None, the fixed examples ranked by how well they match the text prompt;
+        the template is not read: the baseline's prompt is fixed, not retrieved)."""
         from pipelines.planning.extract import extract_program
         from pipelines.planning.llm import PlanContext
 

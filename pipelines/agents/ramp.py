@@ -1,7 +1,12 @@
 """The RAMP agent (RoboMP²'s planner): retrieve programs, prompt an LLM, run its program sandboxed.
 
 Per episode: the instruction (the episode's single-modal text prompt) goes through the
-coarse-to-fine retriever over ``codebase/``; the top examples (most relevant last unless the
+coarse-to-fine retriever over ``codebase/``, and with ``query: both`` (the default) so does the
+prompt's template, the same instruction with its image placeholders ("Put the less daxer {dragged}
+into the {base}."), no pixels: each program keeps the better of its two scores. The text rendering
+alone loses what the images stood for (novel_adj's demo sentences vanish from "Put the darker letter
+T into the ...", which then ranks a plain put-into program first), the template alone loses the
+words that tell sweeps apart; ``query: text`` is the text prompt alone. The top examples (most relevant last unless the
 reorder ablation is on) and the program API's docs form the prompt (paper Fig. 7); the LLM
 backend's reply is reduced to one program (``extract_program``), which runs in the sandbox
 against the program API backed by the configured perceptor.
@@ -33,6 +38,8 @@ from pipelines.config import ROOT
 
 ABLATIONS = ("none", "without_coarse", "without_rewriter", "without_reorder", "without_rerank",
              "without_ramp")
+#: what the retriever is asked: the text prompt and the prompt's template, or the text prompt alone
+QUERIES = ("both", "text")
 
 
 class RampAgent:
@@ -40,7 +47,8 @@ class RampAgent:
 
     def __init__(self, name: str = "ramp", codebase: str = "codebase", perceptor: str = "ground_truth",
                  retrieval: dict | None = None, llm: dict | None = None, ablation: str = "none",
-                 max_actions: int = 30, timeout_s: float = 20.0, prompt_images: bool = False):
+                 max_actions: int = 30, timeout_s: float = 20.0, prompt_images: bool = False,
+                 query: str = "both"):
         from pipelines.perception import make_perceptor
         from pipelines.planning.codebase import load_codebase
         from pipelines.planning.llm import make_backend
@@ -49,7 +57,9 @@ class RampAgent:
 
         if ablation not in ABLATIONS:
             raise ValueError(f"agent.ablation must be one of {ABLATIONS}, got {ablation!r}")
-        self.name, self.ablation = name, ablation
+        if query not in QUERIES:
+            raise ValueError(f"agent.query must be one of {QUERIES}, got {query!r}")
+        self.name, self.ablation, self.query = name, ablation, query
         root = Path(codebase)
         self.programs = load_codebase(root if root.is_absolute() else ROOT / root)
         rc = dict(retrieval or {})
@@ -84,7 +94,7 @@ class RampAgent:
     def describe(self) -> dict[str, Any]:
         """What produced this agent's rows (tables print it)."""
         return {"agent": self.name, "ablation": self.ablation, "backend": self.backend.describe(),
-                "retriever": self.retriever.describe(), "perceptor": self.perceptor_name,
+                "retriever": self.retriever.describe(), "query": self.query, "perceptor": self.perceptor_name,
                 "programs": len(self.programs), "planner_input": self.planner_input}
 
     @property
@@ -103,15 +113,33 @@ class RampAgent:
             if self.prompt_images else {}
         return build_prompt(api_docs(), examples, instruction, images=shown)
 
-    def plan(self, instruction: str, seed: int, images: dict | None = None) -> tuple[str | None, list]:
-        """(program source or None, the hits used) for one instruction."""
+    def retrieve(self, instruction: str, template: str | None = None) -> list:
+        """The retriever's hits for the instruction; with ``query: both`` and a template (the prompt with
+        its image placeholders), also for the template, each program at the better of its two final
+        scores, the best ``fine_k`` re-ranked."""
+        import dataclasses
+
+        hits = self.retriever.retrieve(instruction)
+        if self.query != "both" or not template or template.strip() == instruction.strip():
+            return hits
+        best = {h.program_id: h for h in hits}
+        for h in self.retriever.retrieve(template):
+            if h.program_id not in best or h.final > best[h.program_id].final:
+                best[h.program_id] = h
+        order = sorted(best.values(), key=lambda h: (-h.final, h.rank, h.program_id))[:len(hits)]
+        return [dataclasses.replace(h, rank=k + 1) for k, h in enumerate(order)]
+
+    def plan(self, instruction: str, seed: int, images: dict | None = None,
+             template: str | None = None) -> tuple[str | None, list]:
+        """(program source or None, the hits used) for one instruction (and its template, see
+        :meth:`retrieve`)."""
         from pipelines.planning.extract import extract_program
         from pipelines.planning.llm import PlanContext
 
         if self.ablation == "without_ramp":
             hits = self.retriever.random_baseline(self.retrieval_config.fine_k, seed=seed)
         else:
-            hits = self.retriever.retrieve(instruction)
+            hits = self.retrieve(instruction, template)
         ranked = sorted(hits, key=lambda h: h.rank)
         shown = self.retriever.order_for_prompt(hits)
         examples = [self.retriever.program(h.program_id) for h in shown]
@@ -128,7 +156,7 @@ class RampAgent:
         images = info.get("prompt_assets") if self.prompt_images else None
         if self.prompt_images and images is None and hasattr(env, "prompt_assets"):
             images = env.prompt_assets()
-        code, _ = self.plan(instruction, seed=int(env.episode.seed), images=images)
+        code, _ = self.plan(instruction, seed=int(env.episode.seed), images=images, template=env.episode.prompt)
         if code is None:
             return EpisodeResult(False, 0.0, 0, "planning_error", "the LLM reply holds no usable program")
         phash = hashlib.sha256(code.encode()).hexdigest()[:12]

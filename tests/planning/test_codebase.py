@@ -186,3 +186,52 @@ def test_rope_sub_skills_recover_when_a_drag_pulls_the_other_end_away(retriever,
     a bead's grasp point fell just off the bead, so nothing was picked."""
     score, _ = ravens_episode_score(retriever, "align_rope", "seen", seed, retries=2)
     assert score >= 0.99
+
+
+# ------------------------------------------------------------------ vima: the retriever's two renderings of a prompt
+@pytest.fixture(scope="module")
+def ramp_agents():
+    from omegaconf import OmegaConf
+
+    from pipelines.agents.ramp import RampAgent
+    from pipelines.config import compose
+
+    cfg = {k: v for k, v in OmegaConf.to_container(compose(["agent=ramp"]).agent, resolve=True).items()
+           if k != "_target_"}
+    return {q: RampAgent(**(cfg | {"query": q})) for q in ("both", "text")}
+
+
+@pytest.mark.parametrize(("task", "level"), [("novel_adj", "L1"), ("novel_adj", "L3"), ("novel_adj_and_noun", "L4"),
+                                             ("rearrange_then_restore", "L1"), ("sweep_without_exceeding", "L2"),
+                                             ("sweep_without_touching", "L4"), ("twist", "L2")])
+def test_the_text_prompt_and_its_template_together_retrieve_the_tasks_program(ramp_agents, task, level):
+    """The text rendering drops what novel_adj's images stood for ("Put the darker letter T into ..."), the
+    template drops the words that tell the sweeps apart: each program keeps its better score of the two."""
+    for seed in (100000, 100001, 100002):
+        env = gym.make(f"vima/{task}-v0", level=level)
+        try:
+            env.reset(seed=seed)
+            ep = env.unwrapped.episode
+            top = ramp_agents["both"].retrieve(ep.text_prompt, ep.prompt)[0]
+            assert task in top.tasks, (seed, ep.text_prompt, ep.prompt, top.program_id)
+        finally:
+            env.close()
+
+
+def test_query_text_reads_the_text_prompt_alone(ramp_agents):
+    env = gym.make("vima/novel_adj-v0", level="L1")
+    try:
+        env.reset(seed=100000)
+        ep = env.unwrapped.episode
+        text_only = ramp_agents["text"].retrieve(ep.text_prompt, ep.prompt)
+        assert text_only == ramp_agents["text"].retriever.retrieve(ep.text_prompt)
+        assert "novel_adj" not in text_only[0].tasks  # why `both` is the default
+        hits = ramp_agents["both"].retrieve(ep.text_prompt, ep.prompt)
+        assert [h.rank for h in hits] == list(range(1, len(hits) + 1))
+        assert len({h.program_id for h in hits}) == len(hits)
+    finally:
+        env.close()
+    from pipelines.agents.ramp import RampAgent
+
+    with pytest.raises(ValueError, match="agent.query must be one of"):
+        RampAgent(query="images")
