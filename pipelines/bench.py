@@ -11,11 +11,19 @@ Commands:
     OMP_WAIT_POLICY=ACTIVE python -m pipelines.bench models --cores all --out reports/bench/models_omp_active.json
     python -m pipelines.bench omp                 # reports/bench/omp.json: training speed per OpenMP wait policy
     python -m pipelines.bench sentence            # reports/bench/sentence.json: the sentence model per backend
+    python -m pipelines.bench perception          # reports/bench/perception.json: pixel perceptors on vima L1
 
 ``sentence`` loads the bundled all-MiniLM-L6-v2 with each backend of
 :func:`pipelines.planning.retrieval.load_sentence_model` (``light``, ``sentence_transformers``) in a fresh
 process each: seconds to import and load, to encode the first text, ms per text (a 16-token instruction and a
 256-token document), whether torch got imported, and the largest difference between the two backends' vectors.
+
+``perception`` renders ``--episodes`` seeds (from the evaluation seeds) of eight vima tasks at L1 and
+scores the pixel perceptors against the simulator's objects: the vision tower's objects
+(:func:`pipelines.perception.tower_objects.tower_objects`, what ``gcmp``'s ``describe`` says) on the table
+and the prompt images (found at IoU >= 0.5, named exactly as the prompt names them, spurious), and how often
+``locate(description)`` on the table image hits the described object (IoU >= 0.5) for ``gcmp`` and
+``classical``. Needs ``models/gcmp``.
 
 ``sim`` measures render frames/s per camera (RGB and segmentation), physics steps/s, and oracle
 episodes/s (and mean score) per task of every suite, all in one process pinned to one core
@@ -284,10 +292,67 @@ def bench_sentence() -> dict[str, Any]:
             "cosine_min": float((a * b).sum(1).min())}
 
 
+PERCEPTION_TASKS = ("visual_manipulation", "rotate", "rearrange", "scene_understanding", "novel_noun",
+                    "follow_order", "same_shape", "manipulate_old_neighbor")
+
+
+def bench_perception(episodes: int, tasks: list[str] | None = None) -> dict[str, Any]:
+    """Pixel perceptors against the simulator's objects on vima L1 (see the module docstring)."""
+    import gymnasium as gym
+    import numpy as np
+
+    import pipelines.tasks  # noqa: F401  (registers the environments)
+    from pipelines.perception import make_perceptor
+    from pipelines.perception.tower_objects import box_iou
+    from pipelines.planning.api import ProgramAPI
+
+    gt, gcmp, classical = (make_perceptor(n) for n in ("ground_truth", "gcmp", "classical"))
+    tower = {"objects": 0, "found": 0, "named": 0, "spurious": 0, "images": 0}
+    hits = {"gcmp": [0, 0], "classical": [0, 0]}
+    t0 = time.perf_counter()
+    for task in tasks or PERCEPTION_TASKS:
+        for seed in range(100000, 100000 + episodes):
+            env = gym.make(f"vima/{task}-v0", level="L1")
+            try:
+                obs, info = env.reset(seed=seed)
+                api = ProgramAPI(env, gt, obs, info)
+                table = api.get_image()
+                truth = [(o.name, o.box) for o in api.all_objects()]
+                images = [(table, truth)] + [(api._asset_seen(k)[2]["rgb_top"],
+                                              [(s.label, s.box) for s in api._asset_seen(k)[1]])
+                                             for k in info["prompt_assets"]]
+                for img, objs in images:
+                    dets = gcmp.describe(img)
+                    tower["images"] += 1
+                    tower["objects"] += len(objs)
+                    iou = box_iou(np.array([b for _, b in objs]).reshape(-1, 4),
+                                  np.array([d.box for d in dets]).reshape(-1, 4))
+                    for i, (name, _) in enumerate(objs):
+                        if iou.shape[1] and iou[i].max() >= 0.5:
+                            tower["found"] += 1
+                            tower["named"] += dets[int(iou[i].argmax())].label.lower() == name.lower()
+                    tower["spurious"] += int((iou.max(0) < 0.5).sum()) if iou.shape[0] else len(dets)
+                for name, b in truth:
+                    for key, p in (("gcmp", gcmp), ("classical", classical)):
+                        d = p.locate(table, name)
+                        hits[key][0] += bool(d) and box_iou(np.array([d[0].box]), np.array([b]))[0, 0] >= 0.5
+                        hits[key][1] += 1
+            finally:
+                env.close()
+    n = max(1, tower["objects"])
+    return {"episodes_per_task": episodes, "tasks": list(tasks or PERCEPTION_TASKS),
+            "tower_objects": {**tower, "found_rate": round(tower["found"] / n, 4),
+                              "named_rate": round(tower["named"] / n, 4)},
+            "locate_by_name_hit_rate": {k: {"hits": int(h), "queries": q, "rate": round(h / max(1, q), 4)}
+                                        for k, (h, q) in hits.items()},
+            "seconds": round(time.perf_counter() - t0, 1)}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pipelines.bench", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=["sim", "planning", "data", "models", "eval", "omp", "sentence"])
+    ap.add_argument("what", choices=["sim", "planning", "data", "models", "eval", "omp", "sentence",
+                                           "perception"])
     ap.add_argument("--episodes", type=int, default=20, help="oracle episodes per task (sim)")
     ap.add_argument("--tasks", default="", help="comma list of tasks (sim; default all)")
     ap.add_argument("--suites", default="", help="comma list of suites (sim; default all)")
@@ -311,6 +376,9 @@ def main(argv: list[str] | None = None) -> int:
         result = {"benchmark": "eval", **meta, **bench_eval(max(1, args.episodes // 5), args.agent)}
     elif args.what == "planning":
         result = {"benchmark": "planning", **meta, **bench_planning()}
+    elif args.what == "perception":
+        result = {"benchmark": "perception", **meta,
+                  **bench_perception(args.episodes, tasks=[t for t in args.tasks.split(",") if t] or None)}
     elif args.what == "sentence":
         result = {"benchmark": "sentence", **meta, **bench_sentence()}
     elif args.what == "omp":
