@@ -31,3 +31,26 @@ def report_overrides(tmp_path):
             f"report.figures_dir={tmp_path / 'f'}", f"report.summary={tmp_path / 's.json'}",
             f"report.index_metrics={none}", f"report.html={tmp_path / 'index.html'}",
             f"report.enriched_metrics={none}", f"report.gcmp_metrics={none}"]
+
+
+@pytest.fixture
+def episode():
+    """Factory: (env, api) for a vima task, level and seed (the ground-truth perceptor unless given);
+    every env is closed afterwards."""
+    import gymnasium as gym
+
+    import pipelines.tasks  # noqa: F401  (registers the environments)
+    from pipelines.perception import make_perceptor
+    from pipelines.planning.api import ProgramAPI
+
+    envs = []
+
+    def make(task: str, seed: int = 0, level: str = "L1", perceptor=None):
+        env = gym.make(f"vima/{task}-v0", level=level)
+        envs.append(env)
+        obs, info = env.reset(seed=seed)
+        return env.unwrapped, ProgramAPI(env, perceptor or make_perceptor("ground_truth"), obs, info)
+
+    yield make
+    for env in envs:
+        env.close()

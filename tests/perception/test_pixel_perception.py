@@ -7,49 +7,22 @@ from __future__ import annotations
 import math
 from types import SimpleNamespace
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 
 import pipelines.tasks  # noqa: F401  (registers the environments)
-from pipelines.perception import make_perceptor
-from pipelines.perception.base import Detection, PerceptionContext
+from pipelines.perception.base import PerceptionContext
 from pipelines.perception.classical import ClassicalPerceptor
 from pipelines.perception.gcmp import GCMPPerceptor
 from pipelines.perception.tower_objects import box_iou, describe, tower_objects
 from pipelines.planning.api import ProgramAPI, footprint_rotation
 from pipelines.sim.shapes import get_shape
+from tests.vima_episodes import GT, BoxesOnly
 
-GT = make_perceptor("ground_truth")
 CLASSES = {"kind": ["background", "base", "dragged"], "texture": ["background", "red", "blue_swirl", "wooden"],
            "shape": ["background", "block", "frame", "letter_t"]}
 GRID = (8, 16)
-
-
-@pytest.fixture
-def episode():
-    envs = []
-
-    def make(task: str, seed: int = 0, level: str = "L1", perceptor=GT):
-        env = gym.make(f"vima/{task}-v0", level=level)
-        envs.append(env)
-        obs, info = env.reset(seed=seed)
-        return env.unwrapped, ProgramAPI(env, perceptor, obs, info)
-
-    yield make
-    for env in envs:
-        env.close()
-
-
-class BoxesOnly:
-    """The ground truth's boxes and labels without object indices (a detector that names well)."""
-
-    name = "boxes_only"
-    reads_metadata = True  # answers from the metadata, only hiding the indices
-
-    def locate(self, image, query, context: PerceptionContext) -> list[Detection]:
-        return [Detection(d.box, d.score, d.label, None) for d in GT.locate(image, query, context)]
 
 
 class Spy(ClassicalPerceptor):

@@ -10,28 +10,10 @@ import numpy as np
 import pytest
 
 import pipelines.tasks  # noqa: F401  (registers the environments)
-from pipelines.perception import make_perceptor
 from pipelines.perception.base import Detection, PerceptionContext
 from pipelines.planning.api import ACTION_NAMES, FUNCTIONS, Obj, ProgramAPI, ProgramError, api_docs
 from pipelines.planning.run import run_codebase_program, run_on_api
-
-GT = make_perceptor("ground_truth")
-
-
-@pytest.fixture
-def episode():
-    """Factory: (env, api) for a task, level and seed; every env is closed afterwards."""
-    envs = []
-
-    def make(task: str, seed: int = 0, level: str = "L1", perceptor=GT):
-        env = gym.make(f"vima/{task}-v0", level=level)
-        envs.append(env)
-        obs, info = env.reset(seed=seed)
-        return env.unwrapped, ProgramAPI(env, perceptor, obs, info)
-
-    yield make
-    for env in envs:
-        env.close()
+from tests.vima_episodes import GT, BoxesOnly
 
 
 def xy(env, i: int) -> np.ndarray:
@@ -195,16 +177,6 @@ def test_sandbox_reports_program_errors_and_obj_fields(episode):
 
 
 # ------------------------------------------------------------------ a perceptor without object indices
-class BoxesOnly:
-    """The ground truth's boxes and labels, but no object indices (like a learned detector)."""
-
-    name = "boxes_only"
-    reads_metadata = True  # it answers from the simulator's metadata, only hiding the indices
-
-    def locate(self, image, query, context: PerceptionContext) -> list[Detection]:
-        return [Detection(d.box, d.score, d.label, None) for d in GT.locate(image, query, context)]
-
-
 def test_api_works_without_object_indices(episode):
     env, api = episode("visual_manipulation", seed=2, perceptor=BoxesOnly())
     p = env.episode.params
