@@ -22,7 +22,8 @@ process each: seconds to import and load, to encode the first text, ms per text 
 scores the pixel perceptors against the simulator's objects: the vision tower's objects
 (:func:`pipelines.perception.tower_objects.tower_objects`, what ``gcmp``'s ``describe`` says) on the table
 and the prompt images (found at IoU >= 0.5, named exactly as the prompt names them, spurious), and how often
-``locate(description)`` on the table image hits the described object (IoU >= 0.5) for ``gcmp`` and
+``locate(description)`` on the table image hits the described object (IoU >= 0.5) for ``gcmp`` (its
+answer checked by the tower, the default), ``gcmp_decoder`` (``verify: none``: the decoder alone) and
 ``classical``. Needs ``models/gcmp``.
 
 ``sim`` measures render frames/s per camera (RGB and segmentation), physics steps/s, and oracle
@@ -307,8 +308,9 @@ def bench_perception(episodes: int, tasks: list[str] | None = None) -> dict[str,
     from pipelines.planning.api import ProgramAPI
 
     gt, gcmp, classical = (make_perceptor(n) for n in ("ground_truth", "gcmp", "classical"))
+    decoder = make_perceptor("gcmp", verify="none")  # the GCMP decoder's answer, unchecked by the tower
     tower = {"objects": 0, "found": 0, "named": 0, "spurious": 0, "images": 0}
-    hits = {"gcmp": [0, 0], "classical": [0, 0]}
+    hits = {"gcmp": [0, 0], "gcmp_decoder": [0, 0], "classical": [0, 0]}
     t0 = time.perf_counter()
     for task in tasks or PERCEPTION_TASKS:
         for seed in range(100000, 100000 + episodes):
@@ -333,7 +335,7 @@ def bench_perception(episodes: int, tasks: list[str] | None = None) -> dict[str,
                             tower["named"] += dets[int(iou[i].argmax())].label.lower() == name.lower()
                     tower["spurious"] += int((iou.max(0) < 0.5).sum()) if iou.shape[0] else len(dets)
                 for name, b in truth:
-                    for key, p in (("gcmp", gcmp), ("classical", classical)):
+                    for key, p in (("gcmp", gcmp), ("gcmp_decoder", decoder), ("classical", classical)):
                         d = p.locate(table, name)
                         hits[key][0] += bool(d) and box_iou(np.array([d[0].box]), np.array([b]))[0, 0] >= 0.5
                         hits[key][1] += 1

@@ -4,6 +4,9 @@ name: robomp2
 _target_: pipelines.agents.ramp.RampAgent
 codebase: codebase
 perceptor: gcmp
+perceptor_options:       # pipelines.perception.gcmp.GCMPPerceptor: the decoder's answers checked by its tower
+  set_queries: tower     # tower | union | decoder: how "all red objects" is answered
+  verify: tower          # tower | none: a by-name answer that misses the one object with that name
 retrieval: ${retrieval}
 llm: ${llm}
 ablation: none

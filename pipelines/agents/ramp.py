@@ -48,7 +48,7 @@ class RampAgent:
     def __init__(self, name: str = "ramp", codebase: str = "codebase", perceptor: str = "ground_truth",
                  retrieval: dict | None = None, llm: dict | None = None, ablation: str = "none",
                  max_actions: int = 30, timeout_s: float = 20.0, prompt_images: bool = False,
-                 query: str = "both"):
+                 query: str = "both", perceptor_options: dict | None = None):
         from pipelines.perception import make_perceptor
         from pipelines.planning.codebase import load_codebase
         from pipelines.planning.llm import make_backend
@@ -74,7 +74,12 @@ class RampAgent:
             llm_cfg["cache_dir"] = str(ROOT / llm_cfg["cache_dir"])
         self.backend = make_backend(llm_cfg)
         self.perceptor_name = perceptor
-        self.perceptor = make_perceptor(perceptor)
+        self.perceptor_options = dict(perceptor_options or {})
+        try:
+            self.perceptor = make_perceptor(perceptor, **self.perceptor_options)
+        except TypeError as exc:  # an option the perceptor does not take
+            raise ValueError(f"agent.perceptor_options {self.perceptor_options} do not fit perceptor "
+                             f"{perceptor!r}: {exc}") from exc
         self.max_actions, self.timeout_s = max_actions, timeout_s
         self.prompt_images = bool(prompt_images)  # RoboMP²'s multimodal planner: the prompt's images too
         if self.prompt_images and self.offline:
@@ -95,6 +100,7 @@ class RampAgent:
         """What produced this agent's rows (tables print it)."""
         return {"agent": self.name, "ablation": self.ablation, "backend": self.backend.describe(),
                 "retriever": self.retriever.describe(), "query": self.query, "perceptor": self.perceptor_name,
+                **({"perceptor_options": self.perceptor_options} if self.perceptor_options else {}),
                 "programs": len(self.programs), "planner_input": self.planner_input}
 
     @property

@@ -104,6 +104,66 @@ def test_gcmp_perceptor_describes_from_its_towers_heads_in_the_images_pixels():
     assert p.describe(image) == []
 
 
+def _fake_gcmp(objects, answer, **options) -> GCMPPerceptor:
+    """A GCMPPerceptor over a fake tower holding ``objects`` (see :func:`_logits`) whose decoder
+    answers every query with the boxes ``answer`` (model pixels; 64 x 128 input)."""
+    lg, box = _logits(objects)
+    tower = SimpleNamespace(config=SimpleNamespace(classes=CLASSES, stride=8), grid=GRID,
+                            dense_logits=lambda cells: {**{h: torch.tensor(v)[None] for h, v in lg.items()},
+                                                        "box": torch.tensor(box)[None]})
+    p = GCMPPerceptor("unused", **options)
+    p._model = SimpleNamespace(vision=tower, config=SimpleNamespace(image_size=(64, 128)),
+                               encode_image=lambda images: torch.zeros(1, 1),
+                               predict=lambda images, queries, cells=None: [
+                                   SimpleNamespace(boxes=list(answer), scores=[0.9] * len(answer))])
+    return p
+
+
+# a red block, a blue swirl block and a red letter T, in model pixels
+RED_BLOCK, SWIRL_BLOCK, RED_T = (24, 16, 40, 24), (80, 40, 96, 48), (16, 48, 24, 56)
+THREE = [([(2, 3), (2, 4)], {"kind": 2, "texture": 1, "shape": 1}, RED_BLOCK),
+         ([(5, 10), (5, 11)], {"kind": 2, "texture": 2, "shape": 1}, SWIRL_BLOCK),
+         ([(6, 2)], {"kind": 2, "texture": 1, "shape": 3}, RED_T)]
+
+
+def _boxes(dets) -> list[tuple[int, ...]]:
+    return [tuple(round(v) for v in d.box) for d in dets]
+
+
+def test_a_set_query_gets_every_object_the_tower_finds_with_those_tags_not_only_the_decoders_one():
+    image = np.zeros((64, 128, 3), np.uint8)
+    for mode, want in (("tower", {RED_BLOCK, RED_T}), ("union", {RED_BLOCK, RED_T}), ("decoder", {RED_BLOCK})):
+        p = _fake_gcmp(THREE, [RED_BLOCK], set_queries=mode)
+        assert set(_boxes(p.locate(image, "all red objects"))) == want, mode
+        assert set(_boxes(p.locate(image, "red objects"))) == want, mode  # a plural asks for a set too
+    p = _fake_gcmp(THREE, [SWIRL_BLOCK], set_queries="union")  # union keeps a decoder box the tags miss
+    assert set(_boxes(p.locate(image, "all red objects"))) == {RED_BLOCK, RED_T, SWIRL_BLOCK}
+    p = _fake_gcmp(THREE, [RED_BLOCK])
+    assert _boxes(p.locate(image, "all blocks")) and _boxes(p.locate(image, "the red block")) == [RED_BLOCK]
+    with pytest.raises(ValueError, match="set_queries"):
+        GCMPPerceptor("unused", set_queries="tags")
+
+
+def test_a_by_name_answer_that_misses_the_only_object_with_that_name_is_corrected_by_the_tower():
+    image = np.zeros((64, 128, 3), np.uint8)
+    wrong = _fake_gcmp(THREE, [RED_BLOCK])  # the decoder points at the red block whatever is asked
+    assert _boxes(wrong.locate(image, "the blue swirl block")) == [SWIRL_BLOCK]
+    assert _boxes(wrong.locate(image, "the red block")) == [RED_BLOCK]  # right already: unchanged
+    assert _boxes(wrong.locate(image, "the red swirl block")) == [RED_BLOCK]  # no such object: the decoder's
+    raw = _fake_gcmp(THREE, [RED_BLOCK], verify="none")
+    assert _boxes(raw.locate(image, "the blue swirl block")) == [RED_BLOCK]
+    with pytest.raises(ValueError, match="verify"):
+        GCMPPerceptor("unused", verify="always")
+
+
+def test_ramp_agent_names_perceptor_options_that_do_not_fit():
+    from pipelines.agents.ramp import RampAgent
+
+    with pytest.raises(ValueError, match="agent.perceptor_options"):
+        RampAgent(perceptor="ground_truth", perceptor_options={"verify": "tower"})
+    assert RampAgent(perceptor="gcmp", perceptor_options={"verify": "none"}).perceptor.verify == "none"
+
+
 def test_classical_describe_round_trips_through_its_own_locate(episode):
     hits = total = 0
     p = ClassicalPerceptor()
