@@ -258,14 +258,18 @@ class LearnedReward:
     reads_start = True
 
     def __init__(self, model: str = "models/reward"):
+        from collections import OrderedDict
+
         self.model = _abs(model)
+        self._net = None
+        self._cache: OrderedDict = OrderedDict()  # frame bytes' hash -> tower features (:meth:`_features`)
 
     def describe(self) -> str:
         return f"learned ({self.model.name}; start and current frame)"
 
     def warm(self) -> None:
         """Load the model now (once; the loop calls this before its first timed step)."""
-        if getattr(self, "_net", None) is None:
+        if self._net is None:
             from pipelines.models.reward import RewardModel
 
             if not self.model.exists():
@@ -299,13 +303,12 @@ class LearnedReward:
     def _features(self, image: np.ndarray):
         """The reward tower's features of one (H, W, 3) frame, from a small cache keyed by its bytes."""
         import hashlib
-        from collections import OrderedDict
 
         import torch
 
         from pipelines.models.reward import _image
 
-        cache = self.__dict__.setdefault("_cache", OrderedDict())
+        cache = self._cache
         key = hashlib.blake2b(np.ascontiguousarray(image).tobytes(), digest_size=16).hexdigest()
         if key in cache:
             cache.move_to_end(key)

@@ -49,6 +49,7 @@ from pipelines.sim import textures as tex
 from pipelines.sim.shapes import SHAPES
 
 TABLE_RGB = (198, 183, 158)  # the rendered table (flat lighting: the texture colour itself)
+TABLE_DISTANCE = 40.0  # RGB distance from the table's colour beyond which a pixel shows an object
 PLURAL = frozenset("all every objects things items".split())
 SUPERLATIVES = {"leftmost": (0, -1), "rightmost": (0, 1), "topmost": (1, -1), "bottommost": (1, 1)}
 #: shape -> coarse family used by the descriptors
@@ -121,15 +122,25 @@ class Candidate:
         return max(x2 - x1, y2 - y1)
 
 
-def candidates(image: np.ndarray, min_area: int = 12, fg_distance: float = 40.0) -> list[Candidate]:
+def not_table(image: np.ndarray, distance: float = TABLE_DISTANCE) -> np.ndarray:
+    """(H, W) bool: the pixels of an (H, W, 3) image farther than ``distance`` (RGB) from the table's
+    colour, i.e. the pixels that show an object.
+
+    >>> not_table(np.array([[TABLE_RGB, (255, 0, 0)]], np.uint8)).tolist()
+    [[False, True]]
+    """
+    img = np.asarray(image)[..., :3].astype(np.float32)
+    return np.sqrt(((img - np.asarray(TABLE_RGB, np.float32)) ** 2).sum(-1)) > distance
+
+
+def candidates(image: np.ndarray, min_area: int = 12, fg_distance: float = TABLE_DISTANCE) -> list[Candidate]:
     """Foreground components of an (H, W, 3) image (see the module docstring)."""
     from scipy import ndimage
 
     img = np.asarray(image)[..., :3]
     labels, _ = _nearest(img.reshape(-1, 3))
     labels = labels.reshape(img.shape[:2])
-    dist_table = np.sqrt(((img.astype(np.float32) - np.array(TABLE_RGB, np.float32)) ** 2).sum(-1))
-    fg = (labels != 0) & (dist_table > fg_distance)
+    fg = (labels != 0) & not_table(img, fg_distance)
     fg = ndimage.binary_closing(fg, structure=np.ones((3, 3)), iterations=1)
     comp, n = ndimage.label(fg, structure=np.ones((3, 3)))
     out = []
@@ -234,7 +245,7 @@ class ClassicalPerceptor:
 
     name = "classical"
 
-    def __init__(self, min_colour: float = 0.3, min_area: int = 12, fg_distance: float = 40.0):
+    def __init__(self, min_colour: float = 0.3, min_area: int = 12, fg_distance: float = TABLE_DISTANCE):
         self.min_colour, self.min_area, self.fg_distance = min_colour, min_area, fg_distance
 
     def describe(self, image: np.ndarray, context: PerceptionContext | None = None) -> list[Detection]:

@@ -52,8 +52,9 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from pipelines.perception.base import Detection, ObjectInfo, PerceptionContext, Perceptor
-from pipelines.perception.classical import TABLE_RGB
+from pipelines.perception.classical import not_table
 from pipelines.perception.ground_truth import normalise, parse_query
+from pipelines.perception.tower_objects import box_iou
 from pipelines.sim import textures as tex
 from pipelines.sim.shapes import get_shape
 from pipelines.sim.world import TETHER
@@ -61,7 +62,6 @@ from pipelines.sim.world import TETHER
 __all__ = ["ACTION_NAMES", "FUNCTIONS", "Obj", "ProgramAPI", "ProgramError", "api_docs"]
 
 SUCTION_RADIUS = 0.012  # effectors.py: the cup's disc
-TABLE_DISTANCE = 40.0  # RGB distance from the table's colour beyond which a pixel shows an object
 DIRECTIONS = {"north": (1.0, 0.0), "south": (-1.0, 0.0), "west": (0.0, 1.0), "east": (0.0, -1.0)}
 DIRECTION_WORDS = {"up": "north", "down": "south", "left": "west", "right": "east", "top": "north",
                    "bottom": "south"}
@@ -299,7 +299,7 @@ class ProgramAPI:
         labels alone: two queries may name one object differently ("red block", "all objects")."""
         best, best_key = None, (0.3, False)
         for k, (lab, tbox) in self._tracks.items():
-            key = (float(_box_iou(box, tbox)), lab == label)
+            key = (float(box_iou(np.asarray(box), np.asarray(tbox))[0, 0]), lab == label)
             if key >= best_key:
                 best, best_key = k, key
         if best is None:
@@ -457,16 +457,23 @@ class ProgramAPI:
                 return p
         return pts[order[0]]
 
-    def _footprint(self, image: np.ndarray, box: Sequence[float]) -> np.ndarray:
-        """(N, 2) table points of the pixels in ``box`` that are not table colour (an object's top
-        as the image shows it, for a perceptor that gives boxes only)."""
-        img = np.asarray(image)[..., :3].astype(np.float32)
-        H, W = img.shape[:2]
+    @staticmethod
+    def _box_pixels(image: np.ndarray, box: Sequence[float]) -> tuple[np.ndarray, int, int]:
+        """(not-table mask of the pixels in ``box``, its first column, its first row); the mask is
+        empty when the box lies outside the image."""
+        H, W = np.asarray(image).shape[:2]
         c1, r1 = max(0, int(math.floor(box[0]))), max(0, int(math.floor(box[1])))
         c2, r2 = min(W, int(math.ceil(box[2]))), min(H, int(math.ceil(box[3])))
         if c2 <= c1 or r2 <= r1:
+            return np.zeros((0, 0), bool), c1, r1
+        return not_table(np.asarray(image)[r1:r2, c1:c2]), c1, r1
+
+    def _footprint(self, image: np.ndarray, box: Sequence[float]) -> np.ndarray:
+        """(N, 2) table points of the pixels in ``box`` that are not table colour (an object's top
+        as the image shows it, for a perceptor that gives boxes only)."""
+        fg, c1, r1 = self._box_pixels(image, box)
+        if not fg.size:
             return np.zeros((0, 2))
-        fg = np.sqrt(((img[r1:r2, c1:c2] - np.asarray(TABLE_RGB, np.float32)) ** 2).sum(-1)) > TABLE_DISTANCE
         rows, cols = np.nonzero(fg)
         return np.asarray(self._camera.pixel_to_table(np.column_stack([cols + c1 + 0.5, rows + r1 + 0.5])), float)
 
@@ -476,14 +483,8 @@ class ProgramAPI:
         radius in pixels) is all non-table, else the nearest non-table pixel, else the centre. The
         centre of a frame, a ring or a letter's box is often bare table, where the cup picks nothing."""
         centre = np.array([o.x, o.y])
-        img = np.asarray(self._obs["rgb_top"])[..., :3].astype(np.float32)
-        H, W = img.shape[:2]
         x1, y1, x2, y2 = o.box
-        c1, r1 = max(0, int(math.floor(x1))), max(0, int(math.floor(y1)))
-        c2, r2 = min(W, int(math.ceil(x2))), min(H, int(math.ceil(y2)))
-        if c2 <= c1 or r2 <= r1:
-            return centre
-        fg = np.sqrt(((img[r1:r2, c1:c2] - np.asarray(TABLE_RGB, np.float32)) ** 2).sum(-1)) > TABLE_DISTANCE
+        fg, c1, r1 = self._box_pixels(self._obs["rgb_top"], o.box)
         if not fg.any():
             return centre
         cam = self._camera
@@ -847,17 +848,6 @@ def footprint_rotation(a: np.ndarray, b: np.ndarray, step_deg: float = 2.0) -> f
         if cost < best_cost - 1e-12:
             best, best_cost = float(deg), cost
     return best
-
-
-def _box_iou(a: Sequence[float], b: Sequence[float]) -> float:
-    """IoU of two [x1, y1, x2, y2] boxes."""
-    iw = min(a[2], b[2]) - max(a[0], b[0])
-    ih = min(a[3], b[3]) - max(a[1], b[1])
-    if iw <= 0 or ih <= 0:
-        return 0.0
-    inter = iw * ih
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return inter / union if union > 0 else 0.0
 
 
 def _luminance(image: np.ndarray, box: Sequence[float], mask: np.ndarray | None = None) -> float:
