@@ -25,6 +25,9 @@ agent's ``perceptor_options``; both measured on the vima episodes in the closing
   tower object with that texture and shape, that object is the answer instead. Locate-by-name on
   vima L1 tables: 88.8% (``none``) -> 98.6% (``python -m pipelines.bench perception``).
 
+A published tower (the paper profile) has no dense heads: then neither check applies and the
+decoder's answer stands.
+
 Example (needs a trained model)::
 
     p = GCMPPerceptor("models/gcmp")
@@ -124,12 +127,20 @@ class GCMPPerceptor:
             return []
         return [Detection(o.box, round(o.score, 4), describe(o.tags), None) for o in self._tower(img)]
 
-    def _tower(self, img: np.ndarray) -> list[TowerObject]:
-        """The tower's objects in ``img`` (boxes in its pixels), the most confident first."""
+    @property
+    def tower_tags(self) -> bool:
+        """Whether the vision tower has the dense texture / shape heads that name objects (the default
+        profile's pretrained tower; a published backbone has none)."""
         tower = self.model.vision
-        classes = getattr(getattr(tower, "config", None), "classes", None)
-        if not classes or not hasattr(tower, "dense_logits"):
+        return bool(getattr(getattr(tower, "config", None), "classes", None)) and hasattr(tower, "dense_logits")
+
+    def _tower(self, img: np.ndarray) -> list[TowerObject]:
+        """The tower's objects in ``img`` (boxes in its pixels), the most confident first; [] without
+        dense heads."""
+        if not self.tower_tags:
             return []
+        tower = self.model.vision
+        classes = tower.config.classes
         import torch
 
         with torch.no_grad():
@@ -161,6 +172,8 @@ class GCMPPerceptor:
         sx, sy = img.shape[1] / w, img.shape[0] / h  # boxes back into this image's pixels
         dets = sorted((Detection((b[0] * sx, b[1] * sy, b[2] * sx, b[3] * sy), float(s), query, None)
                        for b, s in zip(pred.boxes, pred.scores, strict=True)), key=lambda d: -d.score)
+        if not self.tower_tags:  # a published tower without dense heads: the decoder alone
+            return dets
         if self.set_queries != "decoder" and is_set_query(query, q):
             return self._set_answer(img, q, query, dets)
         if self.verify == "tower" and q.textures and q.shapes and not q.unknown:

@@ -140,6 +140,9 @@ def test_a_set_query_gets_every_object_the_tower_finds_with_those_tags_not_only_
     assert set(_boxes(p.locate(image, "all red objects"))) == {RED_BLOCK, RED_T, SWIRL_BLOCK}
     p = _fake_gcmp(THREE, [RED_BLOCK])
     assert _boxes(p.locate(image, "all blocks")) and _boxes(p.locate(image, "the red block")) == [RED_BLOCK]
+    p.model.vision.config.classes = {}  # a published tower without dense heads: the decoder's answer stands
+    assert _boxes(p.locate(image, "all red objects")) == [RED_BLOCK]
+    assert _boxes(p.locate(image, "the blue swirl block")) == [RED_BLOCK]
     with pytest.raises(ValueError, match="set_queries"):
         GCMPPerceptor("unused", set_queries="tags")
 
