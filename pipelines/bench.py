@@ -320,9 +320,8 @@ def bench_perception(episodes: int, tasks: list[str] | None = None) -> dict[str,
                 api = ProgramAPI(env, gt, obs, info)
                 table = api.get_image()
                 truth = [(o.name, o.box) for o in api.all_objects()]
-                images = [(table, truth)] + [(api._asset_seen(k)[2]["rgb_top"],
-                                              [(s.label, s.box) for s in api._asset_seen(k)[1]])
-                                             for k in info["prompt_assets"]]
+                seen = [api._asset_seen(k) for k in info["prompt_assets"]]  # (kind, objects, asset)
+                images = [(table, truth)] + [(a["rgb_top"], [(s.label, s.box) for s in objs]) for _, objs, a in seen]
                 for img, objs in images:
                     dets = gcmp.describe(img)
                     tower["images"] += 1

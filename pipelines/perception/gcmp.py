@@ -45,11 +45,12 @@ import numpy as np
 
 from pipelines.perception.base import Detection, PerceptionContext
 from pipelines.perception.ground_truth import normalise, parse_query
-from pipelines.perception.tower_objects import TowerObject, describe, tower_objects
+from pipelines.perception.tower_objects import TowerObject, box_iou, describe, tower_objects
 
+#: words that make a query with a texture or shape a set query (:func:`is_set_query`)
+SET_WORDS = frozenset(("all", "every", "each", "objects", "things", "items"))
 #: how ``locate`` answers a set query ("all red objects"): the GCMP decoder's boxes alone, the tower's
 #: objects whose tags fit, or those plus the decoder's boxes that overlap none of them
-SET_WORDS = frozenset(("all", "every", "each", "objects", "things", "items"))
 SET_QUERIES = ("decoder", "tower", "union")
 #: whether a by-name answer of the decoder is checked against the tower's tags ("tower") or not ("none")
 VERIFY = ("none", "tower")
@@ -68,7 +69,6 @@ def is_set_query(query: str, parsed=None) -> bool:
     q = parsed if parsed is not None else parse_query(query)
     words = set(normalise(query).split())
     return bool(words & SET_WORDS) and not q.unknown and bool(q.textures or q.shapes)
-
 
 
 class GCMPPerceptor:
@@ -185,10 +185,7 @@ class GCMPPerceptor:
         object the tower finds carries the query's texture and shape and the decoder's best box does
         not cover it (IoU < 0.5), that object is the answer (``verify: tower``); the decoder's boxes are
         dropped (a by-name query means one object: two answers would read as an ambiguity)."""
-        from pipelines.perception.tower_objects import box_iou
-
-        named = [o for o in self._tower(img)
-                 if o.tags.get("texture") in q.textures and o.tags.get("shape") in q.shapes]
+        named = self._tagged(img, q)
         if len(named) != 1:
             return dets
         hit = Detection(named[0].box, named[0].score, query, None)
@@ -201,12 +198,7 @@ class GCMPPerceptor:
         shape tags satisfy the query (``set_queries: tower``), plus, with ``union``, the decoder's
         boxes that overlap none of them. The decoder was trained to point at one object far more
         often than at several, and misses members of a set (one of two on the same-texture task)."""
-        from pipelines.perception.tower_objects import box_iou
-
-        objs = self._tower(img)
-        members = [Detection(o.box, o.score, query, None) for o in objs
-                   if (not q.textures or o.tags.get("texture") in q.textures)
-                   and (not q.shapes or o.tags.get("shape") in q.shapes)]
+        members = [Detection(o.box, o.score, query, None) for o in self._tagged(img, q)]
         if self.set_queries == "union" and dets:
             if members:
                 iou = box_iou(np.array([d.box for d in dets]), np.array([m.box for m in members]))
@@ -214,3 +206,9 @@ class GCMPPerceptor:
             else:
                 members = list(dets)
         return members
+
+    def _tagged(self, img: np.ndarray, q) -> list[TowerObject]:
+        """The tower's objects whose texture and shape tags fit a parsed query (an empty constraint fits all)."""
+        return [o for o in self._tower(img)
+                if (not q.textures or o.tags.get("texture") in q.textures)
+                and (not q.shapes or o.tags.get("shape") in q.shapes)]
