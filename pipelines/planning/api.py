@@ -20,8 +20,11 @@ What a program sees:
   ground truth). Any other perceptor gets an empty :class:`PerceptionContext` and the API
   fills in what it cannot say from the pixels: a grasp point on the object's non-table pixels
   (not its box centre, which is bare table inside a frame), a prompt scene's turn by fitting
-  one footprint onto the other, and ids that follow an object to where a program put it. Its
-  objects have yaw 0 and height nan (unknown), and no chain.
+  one footprint onto the other, ids that follow an object to where a program put it, and a height
+  read off the footprint (:meth:`ProgramAPI._pixel_height`: its non-table pixels against the named
+  shape's area at scale 1, objects being scaled uniformly; nan when the shape is not named). Its
+  objects have yaw 0 and no chain, and ``select(shape=...)`` takes a shape's top-view twins along
+  (:func:`~pipelines.sim.shapes.top_view_twins`: a block and a shorter block look alike from above).
 * bad arguments, unknown placeholders and objects that cannot be found raise
   :class:`ProgramError` (the sandbox reports it as a runtime error).
 * actions return True while the episode goes on. Once it has ended (success, failure or the
@@ -56,7 +59,7 @@ from pipelines.perception.classical import not_table
 from pipelines.perception.ground_truth import normalise, parse_query
 from pipelines.perception.tower_objects import box_iou
 from pipelines.sim import textures as tex
-from pipelines.sim.shapes import get_shape
+from pipelines.sim.shapes import footprint_area, get_shape, top_view_twins
 from pipelines.sim.world import TETHER
 
 __all__ = ["ACTION_NAMES", "FUNCTIONS", "Obj", "ProgramAPI", "ProgramError", "api_docs"]
@@ -267,7 +270,8 @@ class ProgramAPI:
                 out.append(_Seen(det.label, info.index, x, y, math.degrees(yaw), h, tuple(det.box)))
             else:
                 x, y = self._camera.pixel_to_table(np.array([det.centre]))[0]
-                out.append(_Seen(det.label, None, float(x), float(y), 0.0, math.nan, tuple(det.box)))
+                out.append(_Seen(det.label, None, float(x), float(y), 0.0, self._pixel_height(image, det),
+                                 tuple(det.box)))
         return out
 
     def _asset_seen(self, placeholder: Any) -> tuple[str, list[_Seen], dict]:
@@ -276,7 +280,29 @@ class ProgramAPI:
         return spec.kind, self._seen_in(asset["rgb_top"], ctx), asset
 
     # ------------------------------------------------------------------ objects
-    def _make_obj(self, det: Detection, ctx: PerceptionContext) -> Obj:
+    def _pixel_height(self, image: np.ndarray, det: Detection) -> float:
+        """An object's height (m) from the pixels alone, for a perceptor without metadata: its scale is
+        the square root of its footprint (the non-table pixels in its box, in m^2 on the table) over
+        its named shape's footprint at scale 1 (:func:`~pipelines.sim.shapes.footprint_area`), and its
+        height the shape's height at that scale; nan when the label names no single shape or no pixel
+        is seen. A neighbour reaching into the box counts too, so the scale is clipped to [0.5, 1.6]
+        (the tasks scale objects by 0.65-1.25)."""
+        q = parse_query(det.label)
+        if len(q.shapes) != 1:
+            return math.nan
+        shape = get_shape(q.shapes[0])
+        fg, _, _ = self._box_pixels(image, det.box)
+        n = int(fg.sum()) if fg.size else 0
+        if n == 0:
+            return math.nan
+        u, v = det.centre
+        corners = self._camera.pixel_to_table(np.array([[u, v], [u + 1.0, v], [u, v + 1.0]]),
+                                              z=shape.extent[2])  # the top face is what the camera sees
+        (ax, ay), (bx, by) = corners[1] - corners[0], corners[2] - corners[0]
+        scale = math.sqrt(n * abs(ax * by - ay * bx) / footprint_area(shape.name))
+        return float(shape.extent[2] * min(1.6, max(0.5, scale)))
+
+    def _make_obj(self, det: Detection, ctx: PerceptionContext, image: np.ndarray | None = None) -> Obj:
         info = ctx.object(det.object_index) if det.object_index is not None else None
         if info is not None:
             s, t = get_shape(info.shape), tex.get_texture(info.texture)
@@ -289,8 +315,9 @@ class ProgramAPI:
         shape = get_shape(q.shapes[0]) if len(q.shapes) == 1 else None
         texture = tex.get_texture(q.textures[0]).display if q.textures else ""
         x, y = (float(v) for v in self._camera.pixel_to_table(np.array([det.centre]))[0])
+        height = self._pixel_height(self._obs["rgb_top"] if image is None else image, det)
         return Obj(self._track(det.label, det.box), det.label, shape.display if shape else "", texture, x, y, 0.0,
-                   tuple(det.box), math.nan, (shape.profile or "") if shape else "")
+                   tuple(det.box), height, (shape.profile or "") if shape else "")
 
     def _track(self, label: str, box: Sequence[float]) -> int:
         """A stable id for a detection without an object index: the track whose last box it
@@ -323,7 +350,8 @@ class ProgramAPI:
         hit = self._located[1].get(query)
         if hit is None:
             ctx = self._scene_context() if self._reads_metadata else PerceptionContext("top")
-            hit = [self._make_obj(d, ctx) for d in self.perceptor.locate(self._obs["rgb_top"], query, ctx)]
+            img = self._obs["rgb_top"]
+            hit = [self._make_obj(d, ctx, img) for d in self.perceptor.locate(img, query, ctx)]
             self._located[1][query] = hit
         return list(hit)
 
@@ -617,10 +645,15 @@ class ProgramAPI:
     def select(self, texture: str | None = None, shape: str | None = None, profile: str | None = None) -> list[Obj]:
         """Objects on the table with this texture ("red swirl"), shape ("block") and/or profile ("square"/"round")."""
         out = []
+        twins: frozenset[str] = frozenset()
+        if shape is not None and not self._reads_metadata:  # the top image cannot tell a block from a shorter
+            names = parse_query(str(shape)).shapes           # block: either word finds both (top_view_twins)
+            twins = top_view_twins(names[0]) if len(names) == 1 else frozenset()
         for o in self.all_objects():
             if texture is not None and not _same_word(o.texture, str(texture)):
                 continue
-            if shape is not None and not _same_word(o.shape, str(shape)):
+            if shape is not None and not _same_word(o.shape, str(shape)) and not (
+                    twins and set(parse_query(o.shape).shapes) & twins):
                 continue
             if profile is not None and not _same_word(o.profile, str(profile)):
                 continue

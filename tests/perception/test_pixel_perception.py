@@ -256,3 +256,41 @@ def test_an_objects_id_follows_it_to_where_the_program_put_it(episode):
     assert api.original_position(dragged) == start
     api.restore(dragged)
     assert math.dist(api.position(dragged), start) < 0.03
+
+
+def test_heights_read_off_the_footprint_order_objects_as_the_poses_do(episode):
+    """A perceptor that gives boxes only gets heights from the footprint and the named shape: within a
+    quarter of the simulator's for most objects, and novel_adj's taller / shorter demo pairs and its
+    two variants on the table compare as they do under the ground truth (the old API answered
+    "lighter" / "darker" for every pair: heights were nan)."""
+    close, compared, agreed = [], 0, 0
+    for seed in range(12):
+        env, api = episode("novel_adj", seed=seed, perceptor=BoxesOnly())
+        truth = ProgramAPI(env, GT)
+        gt_h = {round(o.x, 2): o.height for o in truth.all_objects()}
+        for o in api.all_objects():
+            h = min(gt_h.items(), key=lambda kv: abs(kv[0] - o.x))[1]
+            close.append(abs(o.height - h) <= 0.25 * h)
+        if env.episode.params["meaning"] not in ("taller", "shorter"):
+            continue
+        for k in (1, 2, 3):
+            compared += 1
+            agreed += api.prompt_compare(f"demo_a{k}", f"demo_b{k}") == truth.prompt_compare(f"demo_a{k}", f"demo_b{k}")
+    assert compared >= 9 and agreed == compared, (agreed, compared)
+    assert np.mean(close) >= 0.8, np.mean(close)
+
+
+def test_select_by_shape_takes_the_top_view_twins_along_for_a_pixel_perceptor(episode):
+    """From above a block and a shorter block look alike, so for a perceptor reading pixels either
+    shape word selects both; under the ground truth the words stay apart."""
+    env, api = episode("visual_manipulation", seed=0, perceptor=ClassicalPerceptor())
+    truth = ProgramAPI(env, GT)
+    objs = [o._replace(shape=s, name=f"red {s}") for o, s in zip(truth.all_objects(), ("block", "shorter block"),
+                                                                 strict=False)]
+    assert len(objs) == 2
+    for a in (api, truth):
+        a.all_objects = lambda objs=objs: list(objs)
+    assert [o.shape for o in api.select(shape="shorter block")] == ["block", "shorter block"]
+    assert [o.shape for o in api.select(shape="block")] == ["block", "shorter block"]
+    assert [o.shape for o in truth.select(shape="block")] == ["block"]
+    assert api.select(shape="heart") == []
