@@ -197,7 +197,6 @@ scenes:
       scenes: 3000
       seed_start: 10000
       mix_pools: true
-      nest: 0.35
     val:
       split: val
       level: L1

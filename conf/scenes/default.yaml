@@ -23,9 +23,7 @@ parts:
   train:   {split: train, level: L1, scenes: 4000, seed_start: 0}
   # the vision tower's extra scenes (no expressions): textures from both of L1's pools whatever the role,
   # so the tower learns textures, not "which pool goes with which role" (L2 swaps the pools)
-  # nest: a dragged object rests in or on another (a base or a block) with this chance, as after "put X into
-  # Y": scenes of objects lying apart never showed the tower one, and it missed them in episodes (issue 9)
-  pretrain: {split: pretrain, level: L1, scenes: 3000, seed_start: 10000, mix_pools: true, nest: 0.35}
+  pretrain: {split: pretrain, level: L1, scenes: 3000, seed_start: 10000, mix_pools: true}
   val:     {split: val, level: L1, scenes: 60, seed_start: 20000}
   test_id: {split: test, level: L1, scenes: 120, seed_start: 40000}
   test_l2: {split: test, level: L2, scenes: 60, seed_start: 60000}
