@@ -79,10 +79,7 @@ agent:
   name: oracle
   _target_: pipelines.agents.oracle.OracleAgent
 eval:
-  episodes: null
-  episodes_per_suite:
-    vima: 10
-    ravens: 25
+  episodes: 10
   seed_start: 100000
   tasks: all
   levels: all
@@ -158,7 +155,7 @@ enrich:
   - pick_in_order_then_restore
   levels: all
   seed_start: 100000
-  episodes: null
+  episodes: 10
   method: rules
   out: data/enriched/instructions.jsonl
   metrics: reports/data/enriched.json

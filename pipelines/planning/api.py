@@ -24,7 +24,7 @@ What a program sees:
   read off the footprint (:meth:`ProgramAPI._pixel_height`: its non-table pixels against the named
   shape's area at scale 1, objects being scaled uniformly; nan when the shape is not named). Its
   objects have yaw 0 and no chain, and ``select(shape=...)`` takes a shape's top-view twins along
-  (:func:`~pipelines.sim.shapes.top_view_twins`: a block and a shorter block look alike from above).
+  (:func:`~pipelines.perception.footprint.top_view_twins`: a block and a shorter block look alike from above).
 * bad arguments, unknown placeholders and objects that cannot be found raise
   :class:`ProgramError` (the sandbox reports it as a runtime error).
 * actions return True while the episode goes on. Once it has ended (success, failure or the
@@ -56,10 +56,11 @@ import numpy as np
 
 from pipelines.perception.base import Detection, ObjectInfo, PerceptionContext, Perceptor
 from pipelines.perception.classical import not_table
+from pipelines.perception.footprint import footprint_area, top_view_twins
 from pipelines.perception.ground_truth import normalise, parse_query
 from pipelines.perception.tower_objects import box_iou
 from pipelines.sim import textures as tex
-from pipelines.sim.shapes import footprint_area, get_shape, top_view_twins
+from pipelines.sim.shapes import get_shape
 from pipelines.sim.world import TETHER
 
 __all__ = ["ACTION_NAMES", "FUNCTIONS", "Obj", "ProgramAPI", "ProgramError", "api_docs"]
@@ -283,7 +284,7 @@ class ProgramAPI:
     def _pixel_height(self, image: np.ndarray, det: Detection) -> float:
         """An object's height (m) from the pixels alone, for a perceptor without metadata: its scale is
         the square root of its footprint (the non-table pixels in its box, in m^2 on the table) over
-        its named shape's footprint at scale 1 (:func:`~pipelines.sim.shapes.footprint_area`), and its
+        its named shape's footprint at scale 1 (:func:`~pipelines.perception.footprint.footprint_area`), and its
         height the shape's height at that scale; nan when the label names no single shape or no pixel
         is seen. A neighbour reaching into the box counts too, so the scale is clipped to [0.5, 1.6]
         (the tasks scale objects by 0.65-1.25)."""
