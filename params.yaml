@@ -79,7 +79,10 @@ agent:
   name: oracle
   _target_: pipelines.agents.oracle.OracleAgent
 eval:
-  episodes: 10
+  episodes: null
+  episodes_per_suite:
+    vima: 10
+    ravens: 25
   seed_start: 100000
   tasks: all
   levels: all
@@ -155,7 +158,7 @@ enrich:
   - pick_in_order_then_restore
   levels: all
   seed_start: 100000
-  episodes: 10
+  episodes: null
   method: rules
   out: data/enriched/instructions.jsonl
   metrics: reports/data/enriched.json

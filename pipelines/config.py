@@ -105,6 +105,25 @@ def _yaml_value(text: str) -> Any:
     return yaml.safe_load(text)
 
 
+def episodes_of(cfg: DictConfig) -> int:
+    """Seeds per task and level of an evaluation: ``eval.episodes``, or when it is null the suite's entry
+    in ``eval.episodes_per_suite`` (vima 10, ravens 25: 50 per task over its two splits).
+
+    Example:
+        >>> episodes_of(compose()), episodes_of(compose(["suite=ravens"])), episodes_of(compose(["eval.episodes=3"]))
+        (10, 25, 3)
+    """
+    ev = cfg.eval
+    if ev.episodes is not None:
+        return int(ev.episodes)
+    per = ev.get("episodes_per_suite") or {}
+    n = per.get(cfg.suite.name)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"eval.episodes is null and eval.episodes_per_suite.{cfg.suite.name} is {n!r}: give a "
+                         f"positive integer for suite {cfg.suite.name!r} (or set eval.episodes)")
+    return n
+
+
 def validate(cfg: DictConfig) -> None:
     """Fail early, naming the field, on impossible settings (used by every stage)."""
     from pipelines.sim.world import WorldConfig
@@ -118,8 +137,12 @@ def validate(cfg: DictConfig) -> None:
         raise ValueError(f"profile must be 'default' or 'paper', got {cfg.profile!r}")
     if "eval" in cfg:
         ev = cfg.eval
-        if not isinstance(ev.episodes, int) or ev.episodes < 1:
-            raise ValueError(f"eval.episodes must be a positive integer, got {ev.episodes!r}")
+        if ev.episodes is not None and (not isinstance(ev.episodes, int) or isinstance(ev.episodes, bool)
+                                        or ev.episodes < 1):
+            raise ValueError(f"eval.episodes must be a positive integer or null (the suite's count in "
+                             f"eval.episodes_per_suite), got {ev.episodes!r}")
+        if "suite" in cfg:
+            episodes_of(cfg)
         w = ev.get("workers", 0)
         if not (w in (None, "auto") or (isinstance(w, int) and not isinstance(w, bool) and w >= 0)):
             raise ValueError(f"eval.workers must be 'auto' or an integer >= 0, got {w!r}")

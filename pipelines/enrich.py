@@ -37,7 +37,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from pipelines.config import ROOT, ConfigError, repo_path, stage_main
+from pipelines.config import ROOT, ConfigError, episodes_of, repo_path, stage_main
 
 log = logging.getLogger("pipelines.enrich")
 
@@ -83,9 +83,10 @@ def episodes(cfg: DictConfig) -> list[tuple[str, str, int]]:
     levels = None if ec.levels in (None, "all") else set(_list(ec.levels))
     if levels is not None and not levels <= set(suite.levels):
         raise ConfigError(f"enrich.levels: unknown {sorted(levels - set(suite.levels))}; valid: {suite.level_names()}")
-    if not isinstance(ec.episodes, int) or ec.episodes < 1:
-        raise ConfigError(f"enrich.episodes must be a positive integer, got {ec.episodes!r}")
-    seeds = range(int(ec.seed_start), int(ec.seed_start) + int(ec.episodes))
+    n = ec.episodes if ec.episodes is not None else episodes_of(cfg)  # null: the evaluation's count
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ConfigError(f"enrich.episodes must be a positive integer or null, got {ec.episodes!r}")
+    seeds = range(int(ec.seed_start), int(ec.seed_start) + int(n))
     out = [(t, lv, s) for t, lv in suite.pairs() if t in tasks and (levels is None or lv in levels) for s in seeds]
     if not out:
         raise ConfigError(f"enrich.tasks={list(tasks)} x enrich.levels={ec.levels} selects no episode")

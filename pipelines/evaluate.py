@@ -1,4 +1,5 @@
-"""Stage `evaluate`: run an agent on every (task, level) of a suite for `eval.episodes` seeds.
+"""Stage `evaluate`: run an agent on every (task, level) of a suite for `eval.episodes` seeds (null: the
+suite's count in `eval.episodes_per_suite`, vima 10, ravens 25 per split).
 
 The suite is the one the composed config describes (``suite=ravens``; overrides such as
 ``suite.heldout_textures=[...]`` take effect). Writes one row per episode (architecture.md's
@@ -54,7 +55,7 @@ import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from pipelines.config import ROOT, ConfigError, stage_main, world_config
+from pipelines.config import ROOT, ConfigError, episodes_of, stage_main, world_config
 from pipelines.evaluation import episode
 from pipelines.evaluation.episode import INFRA_OUTCOMES
 
@@ -70,7 +71,7 @@ def selection(cfg: DictConfig) -> list[tuple[str, str, int]]:
     suite = suite_of(cfg)
     tasks = None if cfg.eval.tasks in (None, "all") else set(_list(cfg.eval.tasks))
     levels = None if cfg.eval.levels in (None, "all") else set(_list(cfg.eval.levels))
-    seeds = range(int(cfg.eval.seed_start), int(cfg.eval.seed_start) + int(cfg.eval.episodes))
+    seeds = range(int(cfg.eval.seed_start), int(cfg.eval.seed_start) + episodes_of(cfg))
     triples = [(t, lv, s) for t, lv in suite.pairs()
                if (tasks is None or t in tasks) and (levels is None or lv in levels) for s in seeds]
     index, count = shard_of(cfg)

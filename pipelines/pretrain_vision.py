@@ -165,6 +165,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     import torch
 
     from pipelines.datasets.scenes import SceneStore, staged_output, write_json
+    from pipelines.models.demo_clips import code_hash
     from pipelines.models.training import Phase, TrainConfig, train_phases
     from pipelines.models.vision import VisionEncoder, dense_loss
 
@@ -213,7 +214,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     trained = train_phases("vision", model, [Phase("pretrain", tc, batch_fn)], loss_fn,
                            checkpoint_dir=_abs(pc.checkpoint_dir), eval_fn=eval_fn,
                            fingerprint_base={"model": vcfg.to_dict(), "augment": max_shift, "bg": bg_weight,
-                                             "scenes": store.meta.get("config")})
+                                             "scenes": store.meta.get("config"), "code": code_hash(*code_modules())})
     if not trained.is_main:
         return {}
     model = trained.model
@@ -244,6 +245,16 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     log.info("pretrain_vision: %s; val object-cell accuracy %s", trained.phases["pretrain"]["stopped_by"],
              metrics.get("val"))
     return metrics
+
+
+def code_modules() -> list:
+    """The modules whose source decides what this stage trains (in its checkpoint fingerprints)."""
+    import sys
+
+    import pipelines.models.training as training_mod
+    import pipelines.models.vision as vision_mod
+
+    return [sys.modules[__name__], training_mod, vision_mod]
 
 
 def headline(cfg: DictConfig, metrics: dict):

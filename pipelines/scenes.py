@@ -52,7 +52,8 @@ MAX_DATASET_SEED = 100000  # evaluation seeds start here
 class Part:
     """One block of scenes: ``scenes`` seeds from ``seed_start`` at ``level``, stored in ``split``;
     ``mix_pools``: objects take any of the level's textures whatever their role (the vision tower's
-    ``pretrain`` scenes)."""
+    ``pretrain`` scenes); ``nest``: the chance a dragged object rests in or on another one
+    (:func:`pipelines.datasets.scenes.nest_objects`)."""
 
     name: str
     split: str
@@ -60,6 +61,7 @@ class Part:
     scenes: int
     seed_start: int
     mix_pools: bool = False
+    nest: float = 0.0
 
     @property
     def seeds(self) -> range:
@@ -101,15 +103,21 @@ def parts(cfg: DictConfig) -> list[Part]:
         if p["seed_start"] + p["scenes"] > MAX_DATASET_SEED:
             raise ValueError(f"{where}: seeds {p['seed_start']}..{p['seed_start'] + p['scenes'] - 1} reach "
                              f"{MAX_DATASET_SEED}, where evaluation seeds start")
-        unknown = set(p) - {"split", "level", "scenes", "seed_start", "mix_pools"}
+        unknown = set(p) - {"split", "level", "scenes", "seed_start", "mix_pools", "nest"}
         if unknown:
             raise ValueError(f"{where}: unknown keys {sorted(unknown)}; valid: split, level, scenes, seed_start, "
-                             f"mix_pools")
+                             f"mix_pools, nest")
         if not isinstance(p.get("mix_pools", False), bool):
             raise ValueError(f"{where}.mix_pools must be true or false, got {p['mix_pools']!r}")
+        nest = p.get("nest", 0.0)
+        if isinstance(nest, bool) or not isinstance(nest, (int, float)) or not 0.0 <= nest <= 1.0:
+            raise ValueError(f"{where}.nest must be a number in [0, 1], got {nest!r}")
+        if nest and p["split"] != "pretrain":
+            raise ValueError(f"{where}.nest: only the vision tower's pretrain scenes nest objects (split "
+                             f"{p['split']!r}): refexp's expressions assume objects lying apart")
         if p["scenes"]:  # a part of 0 scenes is switched off
             out.append(Part(name, p["split"], p["level"], p["scenes"], p["seed_start"],
-                            bool(p.get("mix_pools", False))))
+                            bool(p.get("mix_pools", False)), float(nest)))
     if not out:
         raise ValueError("scenes.parts: every part has 0 scenes")
     for a in out:
@@ -192,7 +200,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             for part in (p for p in plan if p.split == split):
                 level = suite.level(part.level)
                 for seed in part.seeds:
-                    objs = smp.sample(level, seed, wcfg, mix_pools=part.mix_pools)
+                    objs = smp.sample(level, seed, wcfg, mix_pools=part.mix_pools, nest=part.nest)
                     rec = render_scene(objs, wcfg, settle=bool(sc.settle))
                     rows.append({"scene_id": f"{split}-{part.level}-{seed:05d}", "split": split,
                                  "level": part.level, "distribution": "id" if part.level in ids else "ood",

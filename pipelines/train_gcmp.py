@@ -388,6 +388,18 @@ def evaluate(cfg: DictConfig, model) -> dict[str, Any]:
     return out
 
 
+def code_modules() -> list:
+    """The modules whose source decides what this stage trains (in its checkpoint fingerprints)."""
+    import sys
+
+    import pipelines.models.gcmp as gcmp_mod
+    import pipelines.models.tokenizer as tokenizer_mod
+    import pipelines.models.training as training_mod
+    import pipelines.models.vision as vision_mod
+
+    return [sys.modules[__name__], gcmp_mod, tokenizer_mod, training_mod, vision_mod]
+
+
 def headline(ev: dict[str, Any]) -> dict[str, float]:
     """Flat headline numbers for `dvc metrics show` (GCMP mAP@0.5 per split, drop id -> ood)."""
     g = ev.get("table7", {}).get("gcmp", {})
@@ -407,6 +419,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     import torch
 
     from pipelines.datasets.scenes import staged_output, write_json
+    from pipelines.models.demo_clips import code_hash
     from pipelines.models.gcmp import apply_lora
     from pipelines.models.training import train_phases
 
@@ -436,7 +449,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     trained = train_phases("gcmp", model, plan, gcmp_loss, checkpoint_dir=_abs(gc.checkpoint_dir),
                            fingerprint_base={"model": OmegaConf.to_container(gc.model, resolve=True),
                                              "lora": OmegaConf.to_container(lc, resolve=True),
-                                             "seed": int(gc.seed)},
+                                             "seed": int(gc.seed), "code": code_hash(*code_modules())},
                            eval_fn=lambda m, step: val_metrics(m, val, val_cells, eval_bs))
     model, curve, phases = trained.model, trained.curve, trained.phases
     if not trained.is_main:

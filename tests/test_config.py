@@ -37,8 +37,27 @@ def test_every_agent_config_instantiates(agent):
 
 
 def test_paper_experiment_sets_100_episodes():
+    from pipelines.config import episodes_of
+
     cfg = compose(["experiment=paper"])
-    assert cfg.eval.episodes == 100 and cfg.profile == "paper"
+    assert episodes_of(cfg) == 100 and cfg.profile == "paper"
+    assert episodes_of(compose(["experiment=paper", "suite=ravens"])) == 25
+
+
+def test_episodes_come_from_the_suite_unless_given():
+    """``eval.episodes: null`` takes the suite's count (ravens 25 per split: the MultiReAct paper's 50 per
+    task); a given count wins; a suite without a count fails naming the field."""
+    from pipelines import evaluate
+    from pipelines.config import episodes_of, validate
+
+    assert episodes_of(compose()) == 10 and episodes_of(compose(["suite=ravens"])) == 25
+    assert episodes_of(compose(["suite=ravens", "eval.episodes=2"])) == 2
+    seeds = {s for _, _, s in evaluate.selection(compose(["suite=ravens"]))}
+    assert seeds == set(range(100000, 100025))
+    with pytest.raises(ValueError, match=r"eval.episodes_per_suite.ravens is None"):
+        validate(compose(["suite=ravens", "~eval.episodes_per_suite.ravens"]))
+    with pytest.raises(ValueError, match=r"eval.episodes must be a positive integer or null"):
+        validate(compose(["eval.episodes=true"]))
 
 
 @pytest.mark.parametrize("override,match", [

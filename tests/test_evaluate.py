@@ -126,7 +126,7 @@ def test_the_composed_suite_config_is_the_one_used(tmp_path):
     """An override of the suite group changes what evaluate runs (it is not reread from the file)."""
     base = compose(["suite=ravens"])
     n_tasks = len(task_names("ravens"))
-    assert len(evaluate.selection(base)) == n_tasks * 2 * 10
+    assert len(evaluate.selection(base)) == n_tasks * 2 * 25  # eval.episodes_per_suite.ravens
     cfg = compose(["suite=ravens", "~suite.splits.unseen", "eval.episodes=1", "eval.keyframes=0",
                    "suite.splits.seen.colours=[orange,purple,pink,white,red,green]"])
     triples = evaluate.selection(cfg)

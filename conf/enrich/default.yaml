@@ -7,7 +7,7 @@ tasks: [visual_manipulation, scene_understanding, rotate, same_shape, manipulate
         pick_in_order_then_restore]
 levels: all                       # "all" (every level each task is in) or a list
 seed_start: ${eval.seed_start}    # the evaluation's seeds, so evaluate can run on them
-episodes: ${eval.episodes}
+episodes: ${eval.episodes}          # null (eval's default): the evaluation's count for the suite (vima 10)
 method: rules                     # rules | llm
 out: data/enriched/instructions.jsonl
 metrics: reports/data/enriched.json   # counts, methods, retrieval (the report reads it; an ordinary output)

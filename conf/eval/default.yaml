@@ -1,6 +1,9 @@
 # Evaluation grid and sharding. A shard is any (tasks, levels, seed range) selection; shards
 # write reports/eval/<suite>/<agent>/shards/<shard>.parquet and `eval.merge=true` combines them.
-episodes: 10          # seeds per task and level (paper: 100)
+episodes: null        # seeds per task and level (a split for ravens); null: the suite's count below
+episodes_per_suite:   # seeds per task and level when `episodes` is null
+  vima: 10            # VIMA-Bench: 100 (the paper profile)
+  ravens: 25          # two splits: 50 per task, the MultiReAct paper's count (issue 11)
 seed_start: 100000    # evaluation seeds start here; dataset stages use seeds below it
 tasks: all            # "all" or a list of task names
 levels: all           # "all" or a list of level names

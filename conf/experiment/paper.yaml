@@ -1,8 +1,8 @@
 # @package _global_
-# The paper profile: 100 episodes per task and level (VIMA-Bench protocol), published backbones.
+# The paper profile: 100 episodes per task and level (VIMA-Bench protocol; ravens 50 per task), published backbones.
 profile: paper
 eval:
-  episodes: 100
+  episodes_per_suite: {vima: 100, ravens: 25}   # VIMA-Bench's 100 per task and level; MultiReAct's 50 per task
   limits:  # published models (a local LLM backend) need more room and time per episode
     wall_s: 600
     cpu_s: null

@@ -118,10 +118,14 @@ class SceneSampler:
         if not 0.3 <= self.scale_range[0] <= self.scale_range[1] <= 3.0:
             raise ValueError(f"scale_range must be (low, high) inside [0.3, 3], got {self.scale_range}")
 
-    def sample(self, level: Level, seed: int, config: WorldConfig, mix_pools: bool = False) -> list[ObjectInstance]:
+    def sample(self, level: Level, seed: int, config: WorldConfig, mix_pools: bool = False,
+               nest: float = 0.0) -> list[ObjectInstance]:
         """The objects (with poses) of scene ``seed`` at ``level``: same inputs, same objects.
         ``mix_pools``: every object draws its texture from all of the level's texture pools (dragged and
-        base), independently of its role."""
+        base), independently of its role. ``nest``: the chance that a dragged object is dropped into or
+        onto another object (:func:`nest_objects`) instead of lying apart on the table."""
+        if not 0.0 <= nest <= 1.0:
+            raise ValueError(f"nest must be in [0, 1], got {nest}")
         ss = np.random.SeedSequence([int(seed), _stable(level.name), _stable("scenes")])
         for attempt in range(50):
             rng = np.random.default_rng(ss.spawn(attempt + 1)[-1])
@@ -133,6 +137,8 @@ class SceneSampler:
                 continue
             for o, (x, y) in zip(objs, xy, strict=True):
                 o.x, o.y, o.yaw = float(x), float(y), float(rng.uniform(-math.pi, math.pi))
+            if nest > 0:  # its own generator: scenes without nesting stay byte for byte what they were
+                nest_objects(objs, nest, np.random.default_rng([int(seed), _stable(level.name), _stable("nest")]))
             order = rng.permutation(len(objs))
             objs = [objs[int(i)] for i in order]
             for k, o in enumerate(objs):
@@ -165,6 +171,47 @@ class SceneSampler:
             scale = float(rng.uniform(*self.scale_range)) if role == "dragged" else 1.0
             out.append(ObjectInstance(shape, texture, scale=scale, meta={"role": role}))
         return out
+
+
+#: dragged shapes another object may be stacked on (their tops are flat)
+STACKABLE = ("block", "shorter_block")
+
+
+def nest_objects(objs: list[ObjectInstance], p: float, rng: np.random.Generator) -> list[tuple[int, int]]:
+    """Drop some dragged objects into or onto others, in place; returns the (object, support) pairs.
+
+    Every dragged object, with chance ``p``, moves over a free support: a base (bowl, container,
+    frame, pan, square, pallet) or a block, at most one object each, never one that rests on another
+    itself. It spawns at the support's height, a little off its centre, and the scene's settling lets
+    it fall in. This is what an episode looks like after "put X into Y" or "stack X on Y", which
+    scenes of objects lying apart never show the vision tower (issue 9: the tower missed objects
+    resting in containers, so ``pick_in_order_then_restore`` failed).
+
+    Example:
+        >>> objs = [ObjectInstance("bowl", "red", x=0.5, meta={"role": "base"}),
+        ...         ObjectInstance("heart", "blue", x=0.6, y=0.2, meta={"role": "dragged"})]
+        >>> nest_objects(objs, 1.0, np.random.default_rng(0)), round(objs[1].z, 3)
+        ([(1, 0)], 0.045)
+    """
+    used: set[int] = set()
+    pairs: list[tuple[int, int]] = []
+    for i, o in enumerate(objs):
+        if o.meta.get("role") != "dragged" or i in used or rng.random() >= p:
+            continue
+        free = [j for j, s in enumerate(objs) if j != i and j not in used
+                and (s.meta.get("role") == "base" or s.shape in STACKABLE)]
+        if not free:
+            continue
+        j = free[int(rng.integers(len(free)))]
+        s = objs[j]
+        room = max(0.0, (min(get_shape(s.shape).extent[:2]) * s.scale
+                         - max(get_shape(o.shape).extent[:2]) * o.scale) / 2) * 0.5
+        dx, dy = rng.uniform(-room, room, size=2) if room > 0 else (0.0, 0.0)
+        o.x, o.y = s.x + float(dx), s.y + float(dy)
+        o.z = s.z + get_shape(s.shape).extent[2] * s.scale
+        used.update((i, j))
+        pairs.append((i, j))
+    return pairs
 
 
 # ------------------------------------------------------------------------------ rendering

@@ -4,6 +4,7 @@ atomic output, and readers that name the bad file."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import signal
@@ -18,7 +19,8 @@ import pytest
 
 from pipelines import scenes
 from pipelines.config import ROOT, compose
-from pipelines.datasets.scenes import SceneSampler, SceneStore, decode_rgb, decode_segmentation
+from pipelines.datasets.scenes import SceneSampler, SceneStore, decode_rgb, decode_segmentation, render_scene
+from pipelines.sim.world import ObjectInstance
 from pipelines.tasks import load_suite
 
 PARTS = {
@@ -139,6 +141,48 @@ def test_mixed_pools_give_dragged_objects_base_textures_and_keep_roles_apart_oth
     assert {o.shape for o in mixed} <= set(lv.dragged_shapes)  # shapes still follow the role
 
 
+def test_nesting_rests_dragged_objects_in_or_on_others_and_leaves_plain_scenes_alone():
+    """``nest`` (the tower's pretrain scenes) drops dragged objects into bases or onto blocks; after
+    the physics settles they are seen from the top inside their support's box, and every other object
+    and every scene without nesting is exactly as before."""
+    from pipelines.datasets.scenes import STACKABLE, nest_objects
+    from pipelines.sim.world import WorldConfig
+
+    lv = load_suite("vima").level("L1")
+    s, w = SceneSampler(), WorldConfig()
+    nested = 0
+    for seed in range(12):
+        plain = s.sample(lv, seed, w, mix_pools=True)
+        assert [(o.shape, o.texture, o.x, o.y, o.z) for o in plain] == \
+            [(o.shape, o.texture, o.x, o.y, o.z) for o in s.sample(lv, seed, w, mix_pools=True, nest=0.0)]
+        objs = s.sample(lv, seed, w, mix_pools=True, nest=1.0)
+        assert [(o.shape, o.texture) for o in objs] == [(o.shape, o.texture) for o in plain]
+        moved = [i for i, (a, b) in enumerate(zip(plain, objs, strict=True)) if (a.x, a.y) != (b.x, b.y)]
+        assert all(objs[i].z > 0 and objs[i].meta["role"] == "dragged" for i in moved)
+        if not moved:
+            continue
+        rec = render_scene(objs, w)
+        for i in moved:  # rests within the box of the object it was dropped on, and shows from the top
+            sup = min((j for j in range(len(objs)) if j != i),
+                      key=lambda j: math.hypot(objs[j].x - objs[i].x, objs[j].y - objs[i].y))
+            assert objs[sup].meta["role"] == "base" or objs[sup].shape in STACKABLE
+            x1, y1, x2, y2 = rec["objects"][sup]["box_top"]
+            a1, b1, a2, b2 = rec["objects"][i]["box_top"]
+            cx, cy = (a1 + a2) / 2, (b1 + b2) / 2
+            assert x1 <= cx <= x2 and y1 <= cy <= y2, (seed, objs[i].shape, objs[sup].shape)
+            assert rec["objects"][i]["pixels_top"] > 30
+            nested += 1
+    assert nested >= 5
+    # one object per support, none resting on an object that rests on another
+    objs = [ObjectInstance("container", "red", x=0.5, meta={"role": "base"}),
+            *[ObjectInstance("block", "blue", x=0.4, y=0.1 * k, meta={"role": "dragged"}) for k in range(3)]]
+    pairs = nest_objects(objs, 1.0, np.random.default_rng(1))
+    movers, supports = [i for i, _ in pairs], [j for _, j in pairs]
+    assert len(set(supports)) == len(supports) and not set(movers) & set(supports) and len(pairs) == 2
+    with pytest.raises(ValueError, match="nest must be in"):
+        s.sample(lv, 0, w, nest=1.5)
+
+
 def test_pretrain_part_is_stored_apart_and_refexp_skips_it(tmp_path):
     from pipelines import refexp
 
@@ -164,6 +208,8 @@ def test_pretrain_part_is_stored_apart_and_refexp_skips_it(tmp_path):
     ({"train": {"seed_start": 99999, "scenes": 5}}, r"scenes.parts.train: seeds .* reach 100000"),
     ({"val": {"seed_start": 2}}, r"scenes.parts.train and scenes.parts.val share seeds of level L1"),
     ({"train": {"scenes": -1}}, r"scenes.parts.train.scenes must be a non-negative integer"),
+    ({"train": {"split": "pretrain", "nest": 2}}, r"scenes.parts.train.nest must be a number in \[0, 1\]"),
+    ({"train": {"nest": 0.3}}, r"scenes.parts.train.nest: only the vision tower's pretrain scenes"),
 ])
 def test_bad_parts_fail_naming_the_field(tmp_path, change, match):
     parts = {k: {**v, **change.get(k, {})} for k, v in PARTS.items()}
