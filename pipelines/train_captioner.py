@@ -277,6 +277,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         sidecar_hash,
         slot_caption_targets,
         split_by_task,
+        tower_hash,
         tower_names,
     )
     from pipelines.models.training import EpochSampler, Phase, TrainConfig, train_phases, trainable_summary
@@ -399,7 +400,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
     base_fp = {"model": mcfg.to_dict(), "seed": int(cfg.seed), "rename": rename_p,
                "data": sidecar_hash(demos) + (sidecar_hash(ravens) if ravens_test else ""),
-               "code": code_hash(*code_modules()), "clips": bool(cc.clips),
+               "code": code_hash(*code_modules()), "tower": tower_hash(mcfg.vision_source), "clips": bool(cc.clips),
                "copy": {k: list(v) for k, v in copy.items()},
                "test_per_task": int(cc.test_per_task)}
     train_modules = tuple(t for t in lc["train_modules"] if (mcfg.slots or t not in SLOT_MODULES)

@@ -419,7 +419,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     import torch
 
     from pipelines.datasets.scenes import staged_output, write_json
-    from pipelines.models.demo_clips import code_hash
+    from pipelines.models.demo_clips import code_hash, tower_hash
     from pipelines.models.gcmp import apply_lora
     from pipelines.models.training import train_phases
 
@@ -449,7 +449,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     trained = train_phases("gcmp", model, plan, gcmp_loss, checkpoint_dir=_abs(gc.checkpoint_dir),
                            fingerprint_base={"model": OmegaConf.to_container(gc.model, resolve=True),
                                              "lora": OmegaConf.to_container(lc, resolve=True),
-                                             "seed": int(gc.seed), "code": code_hash(*code_modules())},
+                                             "seed": int(gc.seed), "code": code_hash(*code_modules()),
+                                             "tower": tower_hash(gc.model.vision_source)},
                            eval_fn=lambda m, step: val_metrics(m, val, val_cells, eval_bs))
     model, curve, phases = trained.model, trained.curve, trained.phases
     if not trained.is_main:

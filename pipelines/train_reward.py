@@ -214,6 +214,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         reward_examples,
         sidecar_hash,
         swapped_examples,
+        tower_hash,
     )
     from pipelines.models.reward import RewardModel, apply_lora, build_tokenizer
     from pipelines.models.training import EpochSampler, Phase, TrainConfig, train_phases, trainable_summary
@@ -309,7 +310,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                "rename": rename_p, "others": others, "swapped": bool(rc.get("swapped_pairs", False)),
                "sets": {k: len(v) for k, v in sets.items()},
                "more_suites": OmegaConf.to_container(rc.get("more_suites") or {}, resolve=True),
-               "code": code_hash(*code_modules()), "extended": bool(rc.extended),
+               "code": code_hash(*code_modules()), "tower": tower_hash(mcfg.vision_source),
+               "extended": bool(rc.extended),
                "test_per_task": int(rc.test_per_task), "val_per_task": int(rc.get("val_per_task", 0))}
     plan = [Phase("base", tc, make_batch_fn(tc))] if tc is not None else []
     if ltc is not None:

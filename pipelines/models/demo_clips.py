@@ -453,6 +453,25 @@ def sidecar_hash(root: str | Path) -> str:
     return hashlib.sha256(p.read_bytes()).hexdigest()[:16] if p.exists() else ""
 
 
+def tower_hash(source: str | Path) -> str:
+    """Identifies a frozen vision tower in checkpoint fingerprints: the bytes of a local tower directory
+    (``models/vision``: its config and weights), else the source string itself (a hub id, "scratch").
+    After ``pretrain_vision`` writes another tower, a stage that trains on it starts afresh instead of
+    resuming (or declaring finished) a run made on the old one."""
+    import hashlib
+
+    from pipelines.config import repo_path
+
+    p = repo_path(str(source)) if str(source) not in ("", "scratch") else None
+    if p is None or not p.is_dir():
+        return str(source)
+    h = hashlib.sha256()
+    for f in sorted(q for q in p.rglob("*") if q.is_file() and q.name != "metrics.json"):
+        h.update(f.relative_to(p).as_posix().encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def code_hash(*modules: Any) -> str:
     """Identifies the source of ``modules`` in checkpoint fingerprints: after a code change a stage
     trains afresh instead of resuming (or declaring finished) a run of the old code."""
