@@ -156,6 +156,14 @@ class TrainConfig:
         bad = sorted(set(d) - valid)
         if bad:
             raise ValueError(f"unknown training keys {bad}; valid: {sorted(valid)}")
+        for f in fields(cls):  # "5e-4" from a command line is a YAML string (1.1 floats need a dot)
+            v = d.get(f.name)
+            kind = str(f.type)
+            if isinstance(v, str) and ("float" in kind or kind.startswith("int")):
+                try:
+                    d[f.name] = float(v) if "float" in kind else int(v)
+                except ValueError:
+                    raise ValueError(f"training key {f.name} must be a number, got {v!r}") from None
         return cls(**d)
 
 

@@ -308,3 +308,14 @@ def test_train_phases_names_the_phase_of_a_non_finite_loss(tmp_path):
         train_phases("t", _model(), [], _loss_fn, checkpoint_dir=tmp_path)
     with pytest.raises(ValueError, match="must differ"):
         train_phases("t", _model(), [Phase("a", _config(), _batch_fn)] * 2, _loss_fn, checkpoint_dir=tmp_path)
+
+
+def test_numbers_given_as_strings_are_read_and_bad_ones_name_the_key():
+    """``gcmp.adapt.train.lr=5e-4`` on a command line arrives as the string "5e-4" (YAML 1.1 floats need
+    a dot); it used to fail inside __post_init__ with a TypeError comparing str and int."""
+    from pipelines.models.training import TrainConfig
+
+    tc = TrainConfig.from_dict({"lr": "5e-4", "max_steps": "10", "max_minutes": "1e1"})
+    assert (tc.lr, tc.max_steps, tc.max_minutes) == (5e-4, 10, 10.0)
+    with pytest.raises(ValueError, match="training key lr must be a number, got 'fast'"):
+        TrainConfig.from_dict({"lr": "fast"})
