@@ -14,7 +14,7 @@ Example:
 from __future__ import annotations
 
 import math
-from functools import cache, lru_cache
+from functools import cache
 
 import numpy as np
 
@@ -73,7 +73,7 @@ def top_view_twins(name: str) -> frozenset[str]:
     return _twins().get(name, frozenset({name}))
 
 
-@lru_cache(maxsize=1)
+@cache
 def _twins() -> dict[str, frozenset[str]]:
     outlines: dict[tuple, set[str]] = {}
     for n, sh in SHAPES.items():

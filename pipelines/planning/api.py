@@ -127,6 +127,12 @@ def _same_word(a: str, b: str) -> bool:
     return normalise(a) == normalise(b)
 
 
+def _named_shape(label: str):
+    """The catalogue shape a label names, or None when it names none or several."""
+    q = parse_query(label)
+    return get_shape(q.shapes[0]) if len(q.shapes) == 1 else None
+
+
 class _Seen(NamedTuple):
     """An object found in an image: its label and where the image shows it."""
 
@@ -271,8 +277,8 @@ class ProgramAPI:
                 out.append(_Seen(det.label, info.index, x, y, math.degrees(yaw), h, tuple(det.box)))
             else:
                 x, y = self._camera.pixel_to_table(np.array([det.centre]))[0]
-                out.append(_Seen(det.label, None, float(x), float(y), 0.0, self._pixel_height(image, det),
-                                 tuple(det.box)))
+                out.append(_Seen(det.label, None, float(x), float(y), 0.0,
+                                 self._pixel_height(image, det, _named_shape(det.label)), tuple(det.box)))
         return out
 
     def _asset_seen(self, placeholder: Any) -> tuple[str, list[_Seen], dict]:
@@ -281,17 +287,15 @@ class ProgramAPI:
         return spec.kind, self._seen_in(asset["rgb_top"], ctx), asset
 
     # ------------------------------------------------------------------ objects
-    def _pixel_height(self, image: np.ndarray, det: Detection) -> float:
+    def _pixel_height(self, image: np.ndarray, det: Detection, shape: Any) -> float:
         """An object's height (m) from the pixels alone, for a perceptor without metadata: its scale is
         the square root of its footprint (the non-table pixels in its box, in m^2 on the table) over
         its named shape's footprint at scale 1 (:func:`~pipelines.perception.footprint.footprint_area`), and its
-        height the shape's height at that scale; nan when the label names no single shape or no pixel
-        is seen. A neighbour reaching into the box counts too, so the scale is clipped to [0.5, 1.6]
-        (the tasks scale objects by 0.65-1.25)."""
-        q = parse_query(det.label)
-        if len(q.shapes) != 1:
+        height the shape's height at that scale; nan when the label names no single shape (``shape``
+        None: :func:`_named_shape`) or no pixel is seen. A neighbour reaching into the box counts too, so
+        the scale is clipped to [0.5, 1.6] (the tasks scale objects by 0.65-1.25)."""
+        if shape is None:
             return math.nan
-        shape = get_shape(q.shapes[0])
         fg, _, _ = self._box_pixels(image, det.box)
         n = int(fg.sum()) if fg.size else 0
         if n == 0:
@@ -303,7 +307,7 @@ class ProgramAPI:
         scale = math.sqrt(n * abs(ax * by - ay * bx) / footprint_area(shape.name))
         return float(shape.extent[2] * min(1.6, max(0.5, scale)))
 
-    def _make_obj(self, det: Detection, ctx: PerceptionContext, image: np.ndarray | None = None) -> Obj:
+    def _make_obj(self, det: Detection, ctx: PerceptionContext, image: np.ndarray) -> Obj:
         info = ctx.object(det.object_index) if det.object_index is not None else None
         if info is not None:
             s, t = get_shape(info.shape), tex.get_texture(info.texture)
@@ -316,7 +320,7 @@ class ProgramAPI:
         shape = get_shape(q.shapes[0]) if len(q.shapes) == 1 else None
         texture = tex.get_texture(q.textures[0]).display if q.textures else ""
         x, y = (float(v) for v in self._camera.pixel_to_table(np.array([det.centre]))[0])
-        height = self._pixel_height(self._obs["rgb_top"] if image is None else image, det)
+        height = self._pixel_height(image, det, shape)
         return Obj(self._track(det.label, det.box), det.label, shape.display if shape else "", texture, x, y, 0.0,
                    tuple(det.box), height, (shape.profile or "") if shape else "")
 
@@ -646,15 +650,14 @@ class ProgramAPI:
     def select(self, texture: str | None = None, shape: str | None = None, profile: str | None = None) -> list[Obj]:
         """Objects on the table with this texture ("red swirl"), shape ("block") and/or profile ("square"/"round")."""
         out = []
-        twins: frozenset[str] = frozenset()
-        if shape is not None and not self._reads_metadata:  # the top image cannot tell a block from a shorter
-            names = parse_query(str(shape)).shapes           # block: either word finds both (top_view_twins)
-            twins = top_view_twins(names[0]) if len(names) == 1 else frozenset()
+        shapes = {normalise(str(shape))} if shape is not None else set()
+        named = _named_shape(str(shape)) if shape is not None and not self._reads_metadata else None
+        if named is not None:  # the top image cannot tell a block from a shorter block: either word finds both
+            shapes |= {normalise(get_shape(n).display) for n in top_view_twins(named.name)}
         for o in self.all_objects():
             if texture is not None and not _same_word(o.texture, str(texture)):
                 continue
-            if shape is not None and not _same_word(o.shape, str(shape)) and not (
-                    twins and set(parse_query(o.shape).shapes) & twins):
+            if shape is not None and normalise(o.shape) not in shapes:
                 continue
             if profile is not None and not _same_word(o.profile, str(profile)):
                 continue

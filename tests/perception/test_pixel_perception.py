@@ -260,24 +260,27 @@ def test_an_objects_id_follows_it_to_where_the_program_put_it(episode):
 
 def test_heights_read_off_the_footprint_order_objects_as_the_poses_do(episode):
     """A perceptor that gives boxes only gets heights from the footprint and the named shape: within a
-    quarter of the simulator's for most objects, and novel_adj's taller / shorter demo pairs and its
-    two variants on the table compare as they do under the ground truth (the old API answered
-    "lighter" / "darker" for every pair: heights were nan)."""
-    close, compared, agreed = [], 0, 0
-    for seed in range(12):
-        env, api = episode("novel_adj", seed=seed, perceptor=BoxesOnly())
-        truth = ProgramAPI(env, GT)
-        gt_h = {round(o.x, 2): o.height for o in truth.all_objects()}
-        for o in api.all_objects():
-            h = min(gt_h.items(), key=lambda kv: abs(kv[0] - o.x))[1]
-            close.append(abs(o.height - h) <= 0.25 * h)
-        if env.episode.params["meaning"] not in ("taller", "shorter"):
-            continue
-        for k in (1, 2, 3):
-            compared += 1
-            agreed += api.prompt_compare(f"demo_a{k}", f"demo_b{k}") == truth.prompt_compare(f"demo_a{k}", f"demo_b{k}")
+    quarter of the simulator's for every object of 12 seeds each of three tasks (the README's figure),
+    and novel_adj's taller / shorter demo pairs compare as they do under the ground truth (the old API
+    answered "lighter" / "darker" for every pair: heights were nan)."""
+    ratios, compared, agreed = [], 0, 0
+    for task in ("novel_adj", "visual_manipulation", "rearrange"):
+        for seed in range(12):
+            env, api = episode(task, seed=seed, perceptor=BoxesOnly())
+            truth = ProgramAPI(env, GT)
+            gt_h = {round(o.x, 2): o.height for o in truth.all_objects()}
+            for o in api.all_objects():
+                ratios.append(o.height / min(gt_h.items(), key=lambda kv: abs(kv[0] - o.x))[1])
+            if task != "novel_adj" or env.episode.params["meaning"] not in ("taller", "shorter"):
+                continue
+            for k in (1, 2, 3):
+                compared += 1
+                agreed += (api.prompt_compare(f"demo_a{k}", f"demo_b{k}")
+                           == truth.prompt_compare(f"demo_a{k}", f"demo_b{k}"))
     assert compared >= 9 and agreed == compared, (agreed, compared)
-    assert np.mean(close) >= 0.8, np.mean(close)
+    r = np.array(ratios)
+    assert len(r) >= 100 and np.all(np.abs(r - 1) <= 0.25), (len(r), r.min(), r.max())
+    assert 1.0 <= np.median(r) <= 1.1, np.median(r)  # a few % high: the top face's perspective
 
 
 def test_select_by_shape_takes_the_top_view_twins_along_for_a_pixel_perceptor(episode):
