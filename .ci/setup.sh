@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # One-time, idempotent set-up of a fresh clone: Debian GL libraries for headless MuJoCo,
-# a Python 3.12 virtual environment in .venv, and the package with its pinned dependencies.
-# Re-running is cheap: it reinstalls only when pyproject.toml changed.
+# a Python 3.12 virtual environment in .venv, and the package with its dependencies at the exact
+# versions of .ci/constraints.txt (the libraries behind dvc.lock's bytes).
+# Re-running is cheap: it reinstalls only when pyproject.toml or .ci/constraints.txt changed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -42,12 +43,12 @@ if [ -z "$PY" ]; then
 fi
 
 # 3. The virtual environment, reinstalled only when the dependency list changes.
-stamp=".venv/.installed-$(sha256sum pyproject.toml | cut -c1-16)"
+stamp=".venv/.installed-$(cat pyproject.toml .ci/constraints.txt | sha256sum | cut -c1-16)"
 if [ ! -f "$stamp" ]; then
   echo "setup: creating .venv with $($PY --version) and installing dependencies (a few minutes; torch is ~6 GB)"
   [ -x .venv/bin/python ] || "$PY" -m venv .venv
   .venv/bin/python -m pip install -q --upgrade pip
-  .venv/bin/python -m pip install -q -e '.[dev]'
+  .venv/bin/python -m pip install -q -e '.[dev]' -c .ci/constraints.txt
   rm -f .venv/.installed-*
   touch "$stamp"
 fi
