@@ -85,13 +85,58 @@ def copy_parts(spec: Any) -> dict[str, tuple[str, ...]]:
     return out
 
 
+def region_bounds(world_cfg, camera: str = "top") -> list[float]:
+    """Where the table's row and column thirds (the 3 x 3 regions the sub-instructions name,
+    :func:`pipelines.datasets.subgoals.region_name`) fall in ``camera``'s image, as fractions of its height
+    and width: (row 1/3, row 2/3, col 1/3, col 2/3), from the camera model of ``world_cfg``.
+
+    >>> from pipelines.sim.world import WorldConfig
+    >>> [round(v, 3) for v in region_bounds(WorldConfig())]
+    [0.361, 0.639, 0.361, 0.639]
+    """
+    from pipelines.sim.world import World
+
+    if camera != "top":
+        raise ValueError(f"captioner.model.region_bounds: auto needs the top camera (its image rows and columns run "
+                         f"along the table's), got captioner.camera={camera!r}; give the bounds or null")
+    w = World([], world_cfg)
+    try:
+        cam = w.camera(camera)
+    finally:
+        w.close()
+    (x0, x1), (y0, y1) = world_cfg.workspace_x, world_cfg.workspace_y
+    xc, yc = (x0 + x1) / 2, (y0 + y1) / 2
+    xs = [x1, x1 - (x1 - x0) / 3, x1 - 2 * (x1 - x0) / 3, x0]     # top edge, the two row bounds, bottom edge
+    ys = [y1, y1 - (y1 - y0) / 3, y1 - 2 * (y1 - y0) / 3, y0]     # left edge, the two column bounds, right edge
+    v = cam.table_to_pixel(np.array([[x, yc] for x in xs]))[:, 1] / cam.height
+    u = cam.table_to_pixel(np.array([[xc, y] for y in ys]))[:, 0] / cam.width
+    if not (np.all(np.diff(v) > 0) and np.all(np.diff(u) > 0)):
+        raise ValueError(f"captioner.model.region_bounds: the {camera} camera does not show the table's top rows at "
+                         f"the image's top and its left columns at the left (rows {v.round(3).tolist()}, columns "
+                         f"{u.round(3).tolist()}); give the bounds or null")
+    return [float(v[1]), float(v[2]), float(u[1]), float(u[2])]
+
+
 def model_config(cfg: DictConfig, episodes: Sequence = ()):
     """The :class:`~pipelines.models.captioner.CaptionerConfig` of ``cfg.captioner.model``; with the
-    training ``episodes``, object tags (``captioner.tag_heads``) named from the tower's classes."""
+    training ``episodes``, object tags (``captioner.tag_heads``) named from the tower's classes; with
+    ``region_bounds: auto`` the table regions' bounds in the top image from the sim's camera
+    (:func:`region_bounds`)."""
+    from pipelines.config import world_config
+    from pipelines.datasets.subgoals import TABLE_REGIONS
     from pipelines.models.captioner import CaptionerConfig
     from pipelines.models.demo_clips import object_tags
 
     d = OmegaConf.to_container(cfg.captioner.model, resolve=True)
+    rb = d.get("region_bounds")
+    if rb is None or rb == []:
+        d["region_bounds"], d["region_words"] = [], []
+    else:
+        if rb == "auto":
+            d["region_bounds"] = region_bounds(world_config(cfg), str(cfg.captioner.camera))
+        elif isinstance(rb, str):
+            raise ValueError(f"captioner.model.region_bounds must be auto, null or 4 image fractions, got {rb!r}")
+        d["region_words"] = list(TABLE_REGIONS)
     if episodes and d.get("git_source", "config") == "config" and d.get("vision_source") not in ("scratch", "git"):
         d["tags"] = object_tags(_abs(d["vision_source"]), list(cfg.captioner.get("tag_heads") or []), episodes)
     try:
@@ -143,10 +188,11 @@ def decode_set(model, store: FrameStore, name: str, episodes: list, batch_size: 
 
 def slot_naming(model, outputs: list, episodes: list, known: dict) -> dict[str, Any]:
     """How often the tower names each sub-goal's objects right in the slot that shows them (texture,
-    shape, both; moved object and base apart) and, with ``place_words``, where the moved object went
-    (``moved_place``): the bound the tags and the places put on the captions."""
+    shape, both; moved object and base apart), with ``place_words`` where the moved object went
+    (``moved_place``) and with ``region_words`` the table region it is in (``moved_region``): the bound the
+    tags, the places and the regions put on the captions."""
     from pipelines.models.captioner import select_frames
-    from pipelines.models.demo_clips import place_word, subgoal_names, subgoal_transitions
+    from pipelines.models.demo_clips import place_word, region_phrase, subgoal_names, subgoal_transitions
 
     c = model.config
     hits: dict[str, list[float]] = defaultdict(list)
@@ -167,6 +213,9 @@ def slot_naming(model, outputs: list, episodes: list, known: dict) -> dict[str, 
             found = place_word(sub["text"], model.places, c.place_nouns) if model.places else None
             if found is not None and 2 * t < len(out.names):   # the place the moved object went (left / middle ...)
                 hits["moved_place"].append(float(out.names[2 * t][2] == found[1]))
+            region = region_phrase(sub["text"], model.regions) if model.regions else None
+            if region is not None and 2 * t < len(out.names):  # the table region it is in (top left / centre ...)
+                hits["moved_region"].append(float(out.names[2 * t][3] == region[2]))
     return {k: {"accuracy": round(float(np.mean(v)), 4), "n": len(v)} for k, v in sorted(hits.items())}
 
 
@@ -210,7 +259,7 @@ def evaluate_set(model, store: FrameStore, name: str, episodes: list, batch_size
             c = model.config
             oracle = [parse_caption(o.text(oracle_slot_names(ep, select_frames(ep.keyframes, c.frames,
                                                                                 pad=c.pad_frames), known,
-                                                             model.places, c.place_nouns)))
+                                                             model.places, c.place_nouns, model.regions)))
                       for o, ep in zip(outputs, episodes, strict=True)]
             m = caption_metrics(oracle, refs)
             extra["oracle_names"] = {k: round(m[k], 4) for k in ("sub_instruction_accuracy", "object_accuracy",
@@ -259,6 +308,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     from pipelines.models.captioner import (
         PLACE_POINTER,
         POINTER_WORDS,
+        REGION_POINTER,
         SLOT_MODULES,
         Captioner,
         Renamer,
@@ -333,14 +383,16 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     known_in = {suite: {h: (known[h] if h in parts else {}) for h in known} for suite, parts in copy.items()} \
         if known is not None else {}
     targets = [slot_caption_targets(train_eps[ex.episode], ex.subgoals, f, known_in[suites[ex.episode]],
-                                    mcfg.place_words if mcfg.slots else [], mcfg.place_nouns)
+                                    mcfg.place_words if mcfg.slots else [], mcfg.place_nouns,
+                                    mcfg.region_words if mcfg.slots else [])
                if mcfg.slots and suites[ex.episode] in copy else (list(ex.texts), [])
                for ex, f in zip(examples, example_frames, strict=True)]
     if mcfg.tokenizer == "words":
         tags = [t for names in mcfg.tags.values() for t in names]  # tag words must be in the vocabulary
         tok = build_word_tokenizer([format_caption(ep.texts) for ep in train_eps] + tags
                                    + [format_caption(t) for t, _ in targets] + list(POINTER_WORDS)
-                                   + ([PLACE_POINTER] if mcfg.slots and mcfg.place_words else []))
+                                   + ([PLACE_POINTER] if mcfg.slots and mcfg.place_words else [])
+                                   + ([REGION_POINTER] if mcfg.slots and mcfg.region_words else []))
     else:
         from transformers import AutoTokenizer
 

@@ -75,6 +75,12 @@ model:                                  # pipelines.models.captioner.CaptionerCo
                                         # from where the moved slot's object went relative to the span of the video's
                                         # moves (place_index; words ordered along the image's columns), not generated
                                         # (hanoi's pegs right in 70% of moves when written by the decoder); [] = off
+  region_bounds: auto                   # slots: "the <region> of the table" is the pointer word [REG], copied from the
+                                        # table region (3 x 3) the moved slot's object is in, read from its absolute
+                                        # place in the top image (region_index) against where the table's thirds fall
+                                        # there (auto: from the sim's top camera; or 4 image fractions; null = off).
+                                        # Written by the decoder, vima's regions were right in ~5% of moves; read from
+                                        # the slot by this rule, 82% of test_id's / 75% of training moves (2026-12-24)
   tokenizer: words                      # words (case-preserving word level, trained on the training captions) | path / hub id
   max_new_tokens: 80                    # generation limit
   frame_deltas: true                    # join each frame's tower features with their change since the previous frame

@@ -333,6 +333,8 @@ class CaptionerConfig:
     align_sentences: bool = False              # slots only: sentence k reads the slots of key-frame transition k
     place_words: list[str] = field(default_factory=list)  # slots only (else inert): place words along the columns
     place_nouns: list[str] = field(default_factory=list)  # ("left", "middle", "right" + "peg"): copied, see PLACE_POINTER
+    region_words: list[str] = field(default_factory=list)  # slots only: the 9 table regions, row-major (REGION_POINTER)
+    region_bounds: list[float] = field(default_factory=list)  # (row 1/3, row 2/3, col 1/3, col 2/3) in image fractions
 
     def __post_init__(self) -> None:
         self.image_size = tuple(int(v) for v in self.image_size)  # type: ignore[assignment]
@@ -355,6 +357,17 @@ class CaptionerConfig:
         if self.slots and self.place_words and (len(self.place_words) < 2 or not self.place_nouns):
             raise ValueError("captioner.place_words need at least two words and place_nouns, got "
                              f"{self.place_words} / {self.place_nouns}")
+        self.region_words = [str(w) for w in self.region_words]
+        self.region_bounds = [float(v) for v in self.region_bounds]
+        if bool(self.region_words) != bool(self.region_bounds):
+            raise ValueError("captioner.region_words and region_bounds go together (both set or both empty), got "
+                             f"{self.region_words} / {self.region_bounds}")
+        if self.slots and self.region_words:   # inert without slots, as place_words
+            b = self.region_bounds
+            if len(self.region_words) != 9 or len(b) != 4 or not (0 < b[0] < b[1] < 1 and 0 < b[2] < b[3] < 1):
+                raise ValueError("captioner.region_words need the 9 region names and region_bounds 4 image fractions "
+                                 f"(row 1/3 < row 2/3, col 1/3 < col 2/3, each in (0, 1)), got {self.region_words} / "
+                                 f"{self.region_bounds}")
         bad = sorted(set(self.keyframes) - {"rest_threshold", "min_rest", "motion_threshold", "min_gap", "stride"})
         if bad:
             raise ValueError(f"captioner.keyframes: unknown options {bad}")
@@ -432,6 +445,9 @@ POINTER_WORDS = ("[TEX]", "[SHP]")
 #: the place pointer (``place_words``): the word of where a slot's object went, read from its column relative to the
 #: span of the video's moves (:func:`place_index`), never generated: "move the small [TEX] disk to the [POS] peg"
 PLACE_POINTER = "[POS]"
+#: the region pointer (``region_words``): the table region a slot's object is in, read from its absolute position in
+#: the top image (:func:`region_index`), never generated: "move the [TEX] [SHP] to the [REG] of the table"
+REGION_POINTER = "[REG]"
 PIXEL_BLOCKS = 2   # pixel signature of a tower cell: mean colour of 2 x 2 sub-blocks (12 channels)
 UNCHANGED = 0.02   # split_move: a cell whose change weight is below this is unchanged (the surroundings)
 
@@ -637,6 +653,22 @@ def relative_buckets(points: torch.Tensor, span: torch.Tensor, grid: tuple[int, 
     rel = (points * scale - span[:, :2].reshape(*shape, 2)) / span[:, 2].reshape(*shape, 1)
     idx = ((rel.clamp(-RELATIVE_MAX, RELATIVE_MAX) + RELATIVE_MAX) / RELATIVE_STEP).round().long()
     return idx.clamp(0, RELATIVE_BUCKETS - 1)
+
+
+def region_index(points: torch.Tensor, bounds: Sequence[float], grid: tuple[int, int]) -> torch.Tensor:
+    """The table region (row-major index of the 3 x 3 grid) of each point of ``points`` (..., 2) (row, col in
+    [0, 1] over the cell centres of ``grid``): the point's image fraction against ``bounds`` (row 1/3, row 2/3,
+    col 1/3, col 2/3: where the table's thirds fall in the image, :func:`pipelines.train_captioner.region_bounds`).
+
+    >>> region_index(torch.tensor([[0.0, 0.0], [0.5, 0.5], [1.0, 0.4]]), [0.3, 0.6, 0.3, 0.6], (4, 8)).tolist()
+    [0, 4, 7]
+    """
+    gh, gw = grid
+    v = (points[..., 0] * max(gh - 1, 1) + 0.5) / gh
+    u = (points[..., 1] * max(gw - 1, 1) + 0.5) / gw
+    row = (v >= bounds[0]).long() + (v >= bounds[1]).long()
+    col = (u >= bounds[2]).long() + (u >= bounds[3]).long()
+    return row * 3 + col
 
 
 def place_index(points: torch.Tensor, span: torch.Tensor, grid: tuple[int, int], n: int) -> torch.Tensor:
@@ -1016,7 +1048,7 @@ def name_masks(tags: Mapping[str, Sequence[str]], names: NameSet | None) -> dict
 class SlotCaption:
     """A slot captioner's output: ``words`` with pointer words ([TEX], [SHP], [POS]), ``slots`` (the slot
     index each pointer word points at, None for other words) and ``names`` (slot -> (texture words, shape
-    words[, place word]) from the tower's tags and the slot's place). :meth:`text` renders it, with other
+    words[, place word[, table region]]) from the tower's tags, the slot's place and its region). :meth:`text` renders it, with other
     names (e.g. the simulator's) if given.
 
     >>> SlotCaption(["1.", "put", "the", "[TEX]", "[SHP]", "to", "the", "[POS]", "peg"], [None] * 3 + [2, 2] + [None] * 2
@@ -1030,7 +1062,7 @@ class SlotCaption:
 
     def text(self, names: Sequence[tuple[str, ...]] | None = None) -> str:
         table = self.names if names is None else names
-        parts = POINTER_WORDS + (PLACE_POINTER,)
+        parts = POINTER_WORDS + (PLACE_POINTER, REGION_POINTER)
         out = []
         for w, s in zip(self.words, self.slots, strict=True):
             if w in parts:
@@ -1110,8 +1142,15 @@ class Captioner(nn.Module):
     # -- pieces
     @property
     def pointer_words(self) -> tuple[str, ...]:
-        """The pointer words this model writes: [TEX], [SHP] and, with ``place_words``, [POS]."""
-        return POINTER_WORDS + ((PLACE_POINTER,) if self.places else ())
+        """The pointer words this model writes: [TEX], [SHP], with ``place_words`` [POS], with ``region_words``
+        [REG]."""
+        return (POINTER_WORDS + ((PLACE_POINTER,) if self.places else ())
+                + ((REGION_POINTER,) if self.regions else ()))
+
+    @property
+    def regions(self) -> list[str]:
+        """The table regions a slot can be named by (``region_words``; none without slots)."""
+        return list(self.config.region_words) if self.config.slots else []
 
     @property
     def places(self) -> list[str]:
@@ -1201,15 +1240,19 @@ class Captioner(nn.Module):
         """Per video the 2 K slots (frame k's moved object, its base: index 2 k + role): ``mass`` (B, 2K),
         ``valid`` (B, 2K) (something changed there), ``texture`` / ``shape`` (B, 2K) argmax class, over
         the classes ``names`` allows (every class when None), with ``place_words`` ``place`` (B, 2K) the index
-        of the place word of where the slot's object is now (:func:`place_index`); ``evidence``: the frames'
+        of the place word of where the slot's object is now (:func:`place_index`), with ``region_words``
+        ``region`` (B, 2K) its table region (:func:`region_index`); ``evidence``: the frames'
         slot evidence when already computed."""
         ev = evidence if evidence is not None else self.frame_encoder.video_evidence(pixel_values)
         mass = torch.stack([e["mass"] for e in ev], 1).flatten(1)
         out = {"mass": mass, "valid": mass > 0.5}
-        if self.places:  # where each slot's object is now, among the place words
+        if self.places or self.regions:  # where each slot's object is now: among the place words, the table regions
             enc = self.frame_encoder
             pts = torch.stack([e["points"][:, :, 1] for e in ev], 1).flatten(1, 2)            # (B, 2K, 2)
-            out["place"] = place_index(pts, enc.video_span(ev), enc.grid, len(self.places))
+            if self.places:
+                out["place"] = place_index(pts, enc.video_span(ev), enc.grid, len(self.places))
+            if self.regions:
+                out["region"] = region_index(pts, self.config.region_bounds, enc.grid)
         masks = self.name_masks(names)
         for h in ("texture", "shape"):
             probs = torch.stack([e["probs"][h] for e in ev], 1).flatten(1, 2)
@@ -1335,7 +1378,7 @@ class Captioner(nn.Module):
                 break
         self.train(was_training)
         tex, shp = self.config.tags["texture"], self.config.tags["shape"]
-        places = self.places
+        places, regions = self.places, self.regions
         out = []
         for i in range(b):
             words, slots = [], []
@@ -1344,7 +1387,8 @@ class Captioner(nn.Module):
                     break
                 words.append(tok.convert_ids_to_tokens(t))
                 slots.append(p if p >= 0 else None)
-            names = [(tex[int(a)], shp[int(c)], places[int(table["place"][i, j])] if places else "")
+            names = [(tex[int(a)], shp[int(c)], places[int(table["place"][i, j])] if places else "",
+                      regions[int(table["region"][i, j])] if regions else "")
                      for j, (a, c) in enumerate(zip(table["texture"][i], table["shape"][i], strict=True))]
             out.append(SlotCaption(words, slots, names))
         return out

@@ -550,6 +550,7 @@ def renamable_classes(vision_dir: str | Path, head: str, episodes: Sequence[Demo
 # ------------------------------------------------------------------------------ slot captions
 POINTER_TEX, POINTER_SHP = "[TEX]", "[SHP]"   # = pipelines.models.captioner.POINTER_WORDS
 POINTER_POS = "[POS]"                          # = pipelines.models.captioner.PLACE_POINTER
+POINTER_REG = "[REG]"                          # = pipelines.models.captioner.REGION_POINTER
 
 
 def place_word(text: str, place_words: Sequence[str], place_nouns: Sequence[str]) -> tuple[int, str] | None:
@@ -565,6 +566,25 @@ def place_word(text: str, place_words: Sequence[str], place_nouns: Sequence[str]
     for i, w in enumerate(words[:-1]):
         if w in place_words and words[i + 1] in place_nouns:
             return i, w
+    return None
+
+
+def region_phrase(text: str, regions: Sequence[str]) -> tuple[int, int, str] | None:
+    """(word position, word count, region) of the first table region of ``regions`` said as "the <region> of
+    the table" in ``text``, the longest name first ("top left" before "left"), or None.
+
+    >>> region_phrase("move the red block to the top left of the table", ["top left", "left", "top"])
+    (6, 2, 'top left')
+    >>> region_phrase("put the red block on the left bowl", ["left"]) is None
+    True
+    """
+    words = text.split()
+    for name in sorted(regions, key=lambda r: -len(r.split())):
+        rw = name.split()
+        n = len(rw)
+        for i in range(1, len(words) - n - 2):
+            if words[i - 1] == "the" and words[i:i + n] == rw and words[i + n:i + n + 3] == ["of", "the", "table"]:
+                return i, n, name
     return None
 
 
@@ -595,7 +615,8 @@ def _find(words: list[str], phrase: list[str], used: set[int]) -> int:
 
 
 def delexicalize(text: str, names: Sequence[tuple[str, str] | None], slots: Sequence[int],
-                 place_words: Sequence[str] = (), place_nouns: Sequence[str] = ()) -> tuple[str, list[int]]:
+                 place_words: Sequence[str] = (), place_nouns: Sequence[str] = (),
+                 regions: Sequence[str] = ()) -> tuple[str, list[int]]:
     """``text`` with the names of the objects it refers to replaced by pointer words, and their slots.
 
     ``names[r]``: (texture words, shape words) of the sub-goal's object of role r (0 moved, 1 base) as
@@ -605,7 +626,10 @@ def delexicalize(text: str, names: Sequence[tuple[str, str] | None], slots: Sequ
     With ``place_words`` (ordered as they run along the image's columns, e.g. left, middle, right) a place
     word followed by one of ``place_nouns`` ("the left peg") becomes the place pointer ``[POS]`` on the
     moved object's slot: the word is read from where that object went, relative to the span of the video's
-    moves, not generated. Returns (text, the slot of every pointer word in order).
+    moves, not generated. With ``regions`` (the table regions' names) "the <region> of the table" becomes
+    "the [REG] of the table" on the moved object's slot: the region is read from where that object is in the
+    image (:func:`~pipelines.models.captioner.region_index`). Returns (text, the slot of every pointer word in
+    order).
 
     >>> delexicalize("put the red swirl letter A into the blue bowl", [("red swirl", "letter A"), ("blue", "bowl")],
     ...              [2, 3])
@@ -615,6 +639,9 @@ def delexicalize(text: str, names: Sequence[tuple[str, str] | None], slots: Sequ
     >>> delexicalize("move the small red disk to the left peg", [("red", ""), None], [4, 5], ["left", "right"],
     ...              ["peg"])
     ('move the small [TEX] disk to the [POS] peg', [4, 4])
+    >>> delexicalize("move the red block to the top left of the table", [("red", "block"), None], [2, 3],
+    ...              regions=["top left", "left"])
+    ('move the [TEX] [SHP] to the [REG] of the table', [2, 2, 2])
     """
     words = text.split()
     used: set[int] = set()
@@ -642,6 +669,9 @@ def delexicalize(text: str, names: Sequence[tuple[str, str] | None], slots: Sequ
     found = place_word(text, place_words, place_nouns) if place_words else None
     if found is not None and found[0] not in used:   # where the moved object went
         marks[found[0]], slot_at[found[0]] = (1, POINTER_POS), slots[0]
+    region = region_phrase(text, regions) if regions and names and names[0] is not None else None
+    if region is not None and not used & set(range(region[0], region[0] + region[1])):   # the table region it is in
+        marks[region[0]], slot_at[region[0]] = (region[1], POINTER_REG), slots[0]
     out, ptr, i = [], [], 0
     while i < len(words):
         if i in marks:
@@ -682,10 +712,11 @@ def subgoal_names(ep: DemoEpisode, sub: dict[str, Any], known: dict[str, dict[st
 
 def slot_caption_targets(ep: DemoEpisode, subgoals: Sequence[int], frames: Sequence[int],
                          known: dict[str, dict[str, str]], place_words: Sequence[str] = (),
-                         place_nouns: Sequence[str] = ()) -> tuple[list[str], list[int]]:
+                         place_nouns: Sequence[str] = (), regions: Sequence[str] = ()
+                         ) -> tuple[list[str], list[int]]:
     """Delexicalised sub-instructions of ``subgoals`` of ``ep`` read from ``frames`` (the selected key
     frames) and the slot of each pointer word (slot 2 t + role of key-frame transition t); place words
-    as :func:`delexicalize` makes them pointers.
+    and table regions as :func:`delexicalize` makes them pointers.
 
     A name the sentence gives beyond its moved object and base points at the moved slot of the latest
     earlier transition that moved that object ("put the brown block on the red and cyan blocks": red and
@@ -697,24 +728,28 @@ def slot_caption_targets(ep: DemoEpisode, subgoals: Sequence[int], frames: Seque
     for i, (s, t) in enumerate(zip(subs, ts, strict=True)):
         earlier = [(names[j][0], 2 * ts[j]) for j in range(i - 1, -1, -1) if names[j][0] is not None and ts[j] != t]
         text, p = delexicalize(s["text"], [*names[i], *(n for n, _ in earlier)],
-                               [2 * t, 2 * t + 1, *(slot for _, slot in earlier)], place_words, place_nouns)
+                               [2 * t, 2 * t + 1, *(slot for _, slot in earlier)], place_words, place_nouns,
+                               regions)
         texts.append(text)
         ptrs += p
     return texts, ptrs
 
 
 def oracle_slot_names(ep: DemoEpisode, frames: Sequence[int], known: dict[str, dict[str, str]],
-                      place_words: Sequence[str] = (), place_nouns: Sequence[str] = ()
-                      ) -> list[tuple[str, str, str]]:
-    """Slot -> (texture words, shape words, place word) from the labels (what perfect tags on the right
-    object would say): slot 2 t + r names the role-r object of the last sub-goal that key-frame transition
-    t shows; the moved slot's place word is the one its sub-goal names (:func:`place_word`; "" if none)."""
+                      place_words: Sequence[str] = (), place_nouns: Sequence[str] = (), regions: Sequence[str] = ()
+                      ) -> list[tuple[str, str, str, str]]:
+    """Slot -> (texture words, shape words, place word, table region) from the labels (what perfect tags on
+    the right object would say): slot 2 t + r names the role-r object of the last sub-goal that key-frame
+    transition t shows; the moved slot's place word and region are the ones its sub-goal names
+    (:func:`place_word`, :func:`region_phrase`; "" if none)."""
     subs = ep.sub_instructions
     ts = subgoal_transitions(frames, [int(s["end"]) - 1 for s in subs])
-    out = [("", "", "")] * (2 * len(frames))
+    out = [("", "", "", "")] * (2 * len(frames))
     for s, t in zip(subs, ts, strict=True):
         found = place_word(s["text"], place_words, place_nouns) if place_words else None
+        region = region_phrase(s["text"], regions) if regions else None
         for r, nm in enumerate(subgoal_names(ep, s, known)):
             if nm is not None:
-                out[2 * t + r] = (*nm, found[1] if found is not None and r == 0 else "")
+                out[2 * t + r] = (*nm, found[1] if found is not None and r == 0 else "",
+                                  region[2] if region is not None and r == 0 else "")
     return out

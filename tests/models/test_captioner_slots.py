@@ -262,7 +262,8 @@ def test_transitions_delexicalisation_and_oracle_names_follow_the_labels():
     assert texts == ["put the [TEX] [SHP] into the [TEX] [SHP]", "move the small [TEX] disk to the left peg"]
     assert ptrs == [2, 2, 3, 3, 4]                            # slot 2 t + role
     names = oracle_slot_names(ep, ep.keyframes, known)
-    assert names[2] == ("red", "block", "") and names[3] == ("blue swirl", "bowl", "") and names[4] == ("red", "", "")
+    assert names[2] == ("red", "block", "", "") and names[3] == ("blue swirl", "bowl", "", "") \
+        and names[4] == ("red", "", "", "")
     words = format_caption(texts).split()
     cap = SlotCaption(words, [None] * len(words), names)
     it = iter(ptrs)
@@ -416,7 +417,8 @@ def test_train_captioner_stage_with_slots_on_two_suites(tiny_demos, tmp_path):  
     assert "[TEX]" in back.tokenizer.get_vocab() and hasattr(back, "pointer")
     # the default profile's place pointer travels with the saved model
     assert back.config.place_words == ["left", "middle", "right"] and PLACE_POINTER in back.tokenizer.get_vocab()
-    assert len(back.pointer_ids) == 3
+    assert back.config.region_words and "[REG]" in back.tokenizer.get_vocab()   # region_bounds: auto (the default)
+    assert len(back.pointer_ids) == 4                                           # [TEX] [SHP] [POS] [REG]
 
 
 def test_copy_suites_name_the_parts_copied_per_suite():
@@ -468,7 +470,7 @@ def test_place_words_become_a_pointer_on_the_moved_slot_and_the_labels_give_the_
     assert texts == ["move the small [TEX] disk to the [POS] peg", "move the large [TEX] disk to the [POS] peg"]
     assert ptrs == [2, 2, 4, 4]                               # the place points at the moved object's slot
     names = oracle_slot_names(ep, ep.keyframes, known, PLACES, ["peg"])
-    assert names[2] == ("red", "", "right") and names[4] == ("blue", "", "middle")
+    assert names[2] == ("red", "", "right", "") and names[4] == ("blue", "", "middle", "")
     words = format_caption(texts).split()
     it = iter(ptrs)
     cap = SlotCaption(words, [next(it) if w in (*POINTER_WORDS, PLACE_POINTER) else None for w in words], names)
