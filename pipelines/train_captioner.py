@@ -85,26 +85,31 @@ def copy_parts(spec: Any) -> dict[str, tuple[str, ...]]:
     return out
 
 
-def region_bounds(world_cfg, camera: str = "top") -> list[float]:
-    """Where the table's row and column thirds (the 3 x 3 regions the sub-instructions name,
-    :func:`pipelines.datasets.subgoals.region_name`) fall in ``camera``'s image, as fractions of its height
-    and width: (row 1/3, row 2/3, col 1/3, col 2/3), from the camera model of ``world_cfg``.
+def table_regions(world_cfg, camera: str = "top") -> tuple[list[str], list[float]]:
+    """The 3 x 3 table regions the sub-instructions name (:func:`pipelines.datasets.subgoals.region_name`, asked
+    at each region's centre), row-major from the top left, and where the table's row and column thirds fall in
+    ``camera``'s image, as fractions of its height and width: (row 1/3, row 2/3, col 1/3, col 2/3), from the
+    camera model of ``world_cfg``.
 
     >>> from pipelines.sim.world import WorldConfig
-    >>> [round(v, 3) for v in region_bounds(WorldConfig())]
-    [0.361, 0.639, 0.361, 0.639]
+    >>> names, bounds = table_regions(WorldConfig())
+    >>> names[:4], [round(v, 3) for v in bounds]
+    (['top left', 'top', 'top right', 'left'], [0.361, 0.639, 0.361, 0.639])
     """
+    from pipelines.datasets.subgoals import region_name
     from pipelines.sim.world import World
 
     if camera != "top":
         raise ValueError(f"captioner.model.region_bounds: auto needs the top camera (its image rows and columns run "
                          f"along the table's), got captioner.camera={camera!r}; give the bounds or null")
+    (x0, x1), (y0, y1) = world_cfg.workspace_x, world_cfg.workspace_y
     w = World([], world_cfg)
     try:
         cam = w.camera(camera)
+        names = [region_name(w, (x1 - (r + 0.5) * (x1 - x0) / 3, y1 - (c + 0.5) * (y1 - y0) / 3))
+                 for r in range(3) for c in range(3)]
     finally:
         w.close()
-    (x0, x1), (y0, y1) = world_cfg.workspace_x, world_cfg.workspace_y
     xc, yc = (x0 + x1) / 2, (y0 + y1) / 2
     xs = [x1, x1 - (x1 - x0) / 3, x1 - 2 * (x1 - x0) / 3, x0]     # top edge, the two row bounds, bottom edge
     ys = [y1, y1 - (y1 - y0) / 3, y1 - 2 * (y1 - y0) / 3, y0]     # left edge, the two column bounds, right edge
@@ -114,16 +119,15 @@ def region_bounds(world_cfg, camera: str = "top") -> list[float]:
         raise ValueError(f"captioner.model.region_bounds: the {camera} camera does not show the table's top rows at "
                          f"the image's top and its left columns at the left (rows {v.round(3).tolist()}, columns "
                          f"{u.round(3).tolist()}); give the bounds or null")
-    return [float(v[1]), float(v[2]), float(u[1]), float(u[2])]
+    return names, [float(v[1]), float(v[2]), float(u[1]), float(u[2])]
 
 
 def model_config(cfg: DictConfig, episodes: Sequence = ()):
     """The :class:`~pipelines.models.captioner.CaptionerConfig` of ``cfg.captioner.model``; with the
     training ``episodes``, object tags (``captioner.tag_heads``) named from the tower's classes; with
-    ``region_bounds: auto`` the table regions' bounds in the top image from the sim's camera
-    (:func:`region_bounds`)."""
+    ``region_bounds`` (auto or given) the table regions' names and (auto) their bounds in the top image from
+    the sim's camera (:func:`table_regions`)."""
     from pipelines.config import world_config
-    from pipelines.datasets.subgoals import TABLE_REGIONS
     from pipelines.models.captioner import CaptionerConfig
     from pipelines.models.demo_clips import object_tags
 
@@ -131,12 +135,11 @@ def model_config(cfg: DictConfig, episodes: Sequence = ()):
     rb = d.get("region_bounds")
     if rb is None or rb == []:
         d["region_bounds"], d["region_words"] = [], []
+    elif isinstance(rb, str) and rb != "auto":
+        raise ValueError(f"captioner.model.region_bounds must be auto, null or 4 image fractions, got {rb!r}")
     else:
-        if rb == "auto":
-            d["region_bounds"] = region_bounds(world_config(cfg), str(cfg.captioner.camera))
-        elif isinstance(rb, str):
-            raise ValueError(f"captioner.model.region_bounds must be auto, null or 4 image fractions, got {rb!r}")
-        d["region_words"] = list(TABLE_REGIONS)
+        names, bounds = table_regions(world_config(cfg), str(cfg.captioner.camera) if rb == "auto" else "top")
+        d["region_words"], d["region_bounds"] = names, (bounds if rb == "auto" else rb)
     if episodes and d.get("git_source", "config") == "config" and d.get("vision_source") not in ("scratch", "git"):
         d["tags"] = object_tags(_abs(d["vision_source"]), list(cfg.captioner.get("tag_heads") or []), episodes)
     try:

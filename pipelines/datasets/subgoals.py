@@ -120,28 +120,15 @@ def _inside(poly: np.ndarray, p: np.ndarray, margin: float = 0.0) -> bool:
     return True
 
 
-def region_label(row: int, col: int) -> str:
-    """The name of table region (``row``, ``col``) of the 3 x 3 grid (0 = top row / left column).
-
-    >>> region_label(0, 0), region_label(1, 1), region_label(1, 2), region_label(2, 1)
-    ('top left', 'centre', 'right', 'bottom')
-    """
-    r, c = ROWS[row], COLS[col]
-    if r == "middle":
-        return c
-    return r if c == "centre" else f"{r} {c}"
-
-
-#: every table region's name, row-major from the top left (index 3 row + col)
-TABLE_REGIONS = tuple(region_label(r, c) for r in range(3) for c in range(3))
-
-
 def region_name(world: World, xy) -> str:
     """The 3 x 3 table region of point ``xy`` as the top camera shows it ("top left", "centre" ...)."""
     (x0, x1), (y0, y1) = world.config.workspace_x, world.config.workspace_y
     fx = min(max((x1 - float(xy[0])) / (x1 - x0), 0.0), 0.999)  # 0 = top row
     fy = min(max((y1 - float(xy[1])) / (y1 - y0), 0.0), 0.999)  # 0 = left column
-    return region_label(int(fx * 3), int(fy * 3))
+    row, col = ROWS[int(fx * 3)], COLS[int(fy * 3)]
+    if row == "middle":
+        return col
+    return row if col == "centre" else f"{row} {col}"
 
 
 def _kind(world: World, j: int) -> str:

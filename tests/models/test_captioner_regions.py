@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from pipelines.config import compose
-from pipelines.datasets.subgoals import TABLE_REGIONS, region_name
+from pipelines.datasets.subgoals import region_name
 from pipelines.models.captioner import (
     POINTER_WORDS,
     REGION_POINTER,
@@ -24,9 +24,15 @@ from pipelines.models.captioner import (
 )
 from pipelines.models.demo_clips import DemoEpisode, delexicalize, oracle_slot_names, region_phrase, slot_caption_targets
 from pipelines.sim.world import World, WorldConfig
-from pipelines.train_captioner import model_config, region_bounds, with_group
+from pipelines.train_captioner import model_config, table_regions, with_group
 from tests.models.multireact_fixtures import IMAGE, TAGS, TINY_GIT
 from tests.models.test_captioner_slots import OneHotTower, _moves_video, _overfit
+
+TABLE_REGIONS = ["top left", "top", "top right", "left", "centre", "right", "bottom left", "bottom", "bottom right"]
+
+
+def region_bounds(wc, camera="top"):
+    return table_regions(wc, camera)[1]
 
 
 def test_region_index_of_the_camera_projection_is_the_labels_region():
@@ -56,6 +62,7 @@ def test_region_index_of_the_camera_projection_is_the_labels_region():
     assert far.sum() > 300
     assert all(g == t for g, t, f in zip(got, want, far, strict=True) if f)
     assert set(want) == set(TABLE_REGIONS)                     # all nine were exercised
+    assert table_regions(wc)[0] == TABLE_REGIONS               # the labels' names, in row-major order
 
 
 def test_region_bounds_need_the_top_camera_and_are_validated():
@@ -73,6 +80,8 @@ def test_region_bounds_need_the_top_camera_and_are_validated():
     assert model_config(with_group(compose(["captioner.model.region_bounds=null"]), "captioner")).region_words == []
     with pytest.raises(ValueError, match="region_bounds"):
         model_config(with_group(compose(["captioner.model.region_bounds=somewhere"]), "captioner"))
+    given = model_config(with_group(compose(["captioner.model.region_bounds=[0.3,0.6,0.3,0.6]"]), "captioner"))
+    assert given.region_bounds == [0.3, 0.6, 0.3, 0.6] and given.region_words == TABLE_REGIONS
 
 
 def test_region_phrases_become_a_pointer_on_the_moved_slot_and_the_labels_give_them_back():
