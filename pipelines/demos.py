@@ -108,6 +108,8 @@ def validate(cfg: DictConfig) -> None:
     if not isinstance(d.get("workers"), int) or isinstance(d.workers, bool) or d.workers < 0:
         raise ValueError(f"demos.workers must be a non-negative integer (0 = record in this process), "
                          f"got {d.get('workers')!r}")
+    if not isinstance(d.get("pix_fmt"), str) or not d.pix_fmt:
+        raise ValueError(f"demos.pix_fmt must be a pixel format name (yuv444p, yuv420p ...), got {d.get('pix_fmt')!r}")
     if not isinstance(d.mcap_per_task, int) or d.mcap_per_task < 0:
         raise ValueError(f"demos.mcap_per_task must be a non-negative integer, got {d.mcap_per_task!r}")
     for key in ("image_height", "image_width"):
@@ -133,7 +135,7 @@ def record(cfg: DictConfig, out: Path) -> dict:
     pairs = selection(cfg)
     writer = DemoWriter(out / "lerobot", fps=d.fps, image_shape=(wc.image_height, wc.image_width),
                         repo_id=d.repo_id, vcodec=d.vcodec, crf=d.crf, gop=d.gop, preset=d.preset,
-                        encoder_threads=d.encoder_threads)
+                        encoder_threads=d.encoder_threads, pix_fmt=d.pix_fmt)
     try:
         per_task = _record_pairs(cfg, pairs, wc, writer, out)
     except BaseException:
@@ -150,7 +152,7 @@ def record(cfg: DictConfig, out: Path) -> dict:
             "bytes": ds_bytes, "bytes_per_episode": round(ds_bytes / n) if n else 0,
             "oracle_success_rate": round(n / attempts, 6) if attempts else 0.0,
             "unique_sub_instructions": unique, "fps": d.fps,
-            "resolution": [wc.image_height, wc.image_width], "vcodec": d.vcodec,
+            "resolution": [wc.image_height, wc.image_width], "vcodec": d.vcodec, "crf": d.crf, "pix_fmt": d.pix_fmt,
             "mcap_files": len(list((out / "mcap").glob("*.mcap"))) if (out / "mcap").exists() else 0,
             "tasks": per_task}
 
@@ -214,6 +216,8 @@ def readme(cfg: DictConfig, metrics: dict) -> str:
     rows = "\n".join(f"| {t} | {v['level']} | {v['episodes']} | {v['frames']} | {v['sub_instructions']} | "
                      f"{v['oracle_success_rate']:.2f} |" for t, v in metrics["tasks"].items())
     h, w = metrics["resolution"]
+    codec = ", ".join(str(x) for x in (metrics["vcodec"], metrics.get("pix_fmt"),
+                                      f"crf {metrics['crf']}" if metrics.get("crf") is not None else None) if x)
     return f"""# {cfg.demos.out_dir}: oracle demonstrations with sub-instruction labels (LeRobot v3)
 
 Written by `python -m pipelines.demos` (stage `demos` of dvc.yaml) from the `{metrics['suite']}` suite,
@@ -247,8 +251,8 @@ and the labels with `pipelines.datasets.demos.load_demos("{cfg.demos.out_dir}/le
 
 | feature | type | meaning |
 |---|---|---|
-| observation.images.top | video {h}x{w} ({metrics['vcodec']}) | top camera |
-| observation.images.front | video {h}x{w} ({metrics['vcodec']}) | oblique front camera |
+| observation.images.top | video {h}x{w} ({codec}) | top camera |
+| observation.images.front | video {h}x{w} ({codec}) | oblique front camera |
 | observation.state | float32 (5) | end effector (0 suction, 1 spatula), tool x, y, z (m), suction on |
 | action | float32 (6) | primitive (0 pick_place, 1 push), x0, y0, x1, y1 (m), rotation (rad) |
 | subgoal_index | int64 (1) | index of the current sub-instruction |

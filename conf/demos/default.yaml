@@ -17,7 +17,13 @@ fps: 10                   # frames per second of sim time during motions (the da
 image_height: null        # null: sim.image_height (128); 64 x 128 costs ~40% less CPU per episode
 image_width: null         # null: sim.image_width (256)
 vcodec: h264              # PyAV encoder (no system FFmpeg): h264 (fast) | libsvtav1 (LeRobot's default) | hevc
-crf: 30                   # video quality: lower = better and larger
+crf: 18                   # video quality: lower = better and larger. 18 with yuv444p, not LeRobot's 30 with yuv420p:
+pix_fmt: yuv444p          # the models read these frames through the vision tower, which was pretrained on the raw
+                          # renders. Its per-object accuracy on 300 test scenes (shape / texture) is 92.4 / 97.8 raw,
+                          # 72.7 / 88.5 through h264 crf 30 yuv420p (the old setting), 85.8 / 96.2 at crf 30 yuv444p,
+                          # 90.7 / 97.5 at crf 23 yuv444p, 91.6 / 98.2 at crf 18 yuv444p, for ~2.3x the bytes of crf 30
+                          # yuv420p (2026-12-24). Agents read raw renders, so the compressed frames were also a domain
+                          # gap between training and use. libsvtav1 takes yuv420p only
 gop: 2                    # keyframe interval: small = cheap random access when decoding single frames
 preset: null              # encoder speed preset (codec-specific; null = the codec's default)
 encoder_threads: null     # threads per camera encoder (null = the codec decides)

@@ -281,8 +281,8 @@ class DemoWriter:
     """Writes recorded episodes into a new LeRobot v3 dataset at ``root`` (which must not exist)."""
 
     def __init__(self, root: str | Path, fps: int, image_shape: tuple[int, int], repo_id: str = REPO_ID,
-                 vcodec: str = "h264", crf: int | None = 30, gop: int | None = 2,
-                 preset: str | int | None = None, encoder_threads: int | None = None):
+                 vcodec: str = "h264", crf: int | None = 18, gop: int | None = 2,
+                 preset: str | int | None = None, encoder_threads: int | None = None, pix_fmt: str = "yuv444p"):
         import av
         from datasets.utils.logging import disable_progress_bar
         from lerobot.configs.video import RGBEncoderConfig
@@ -298,7 +298,10 @@ class DemoWriter:
             raise ValueError(f"fps must be a positive integer, got {fps!r}")
         self.fps = int(fps)
         self.image_shape = tuple(image_shape)
-        enc = RGBEncoderConfig(vcodec=vcodec, crf=crf, g=gop, preset=preset)
+        try:
+            enc = RGBEncoderConfig(vcodec=vcodec, crf=crf, g=gop, preset=preset, pix_fmt=pix_fmt)
+        except ValueError as exc:   # name our keys: LeRobot's message names its own
+            raise ValueError(f"demos.vcodec={vcodec!r} / demos.pix_fmt={pix_fmt!r} / demos.crf={crf!r}: {exc}") from exc
         self.ds = LeRobotDataset.create(repo_id, fps=self.fps, features=features(self.image_shape),
                                         root=self.root, robot_type="tabletop_suction_spatula", use_videos=True,
                                         video_backend="pyav", rgb_encoder=enc, streaming_encoding=True,
@@ -391,7 +394,8 @@ def folder_bytes(path: str | Path) -> int:
 
 def bench_demos(n: int = 20, task: str = "visual_manipulation", level: str = "L1", seed_start: int = 300000,
                 image_shape: tuple[int, int] = (128, 256), fps: int = 10, vcodec: str = "h264",
-                preset: str | int | None = None, encoder_threads: int | None = None) -> dict[str, Any]:
+                preset: str | int | None = None, encoder_threads: int | None = None, crf: int | None = 18,
+                pix_fmt: str = "yuv444p") -> dict[str, Any]:
     """Recorded demo episodes per second, everything a user pays for included: sampling, building
     and settling the scene, the oracle's motions with both cameras rendered at ``fps``, the
     sub-goal labels, LeRobot writing with video encoding, and ``finalize``; plus bytes per episode.
@@ -408,7 +412,7 @@ def bench_demos(n: int = 20, task: str = "visual_manipulation", level: str = "L1
     wc = WorldConfig(image_height=image_shape[0], image_width=image_shape[1])
     env = TabletopEnv("vima", task, level, wc, segmentation=False, render_assets=False)
     with tempfile.TemporaryDirectory() as tmp:
-        opts = {"vcodec": vcodec, "preset": preset, "encoder_threads": encoder_threads}
+        opts = {"vcodec": vcodec, "preset": preset, "encoder_threads": encoder_threads, "crf": crf, "pix_fmt": pix_fmt}
         warm = DemoWriter(Path(tmp) / "warm", fps, image_shape, **opts)
         warm.add_episode(record_oracle_episode(env, seed_start - 1, fps))
         warm.finalize()
@@ -432,7 +436,8 @@ def bench_demos(n: int = 20, task: str = "visual_manipulation", level: str = "L1
         size = folder_bytes(root)
     env.close()
     return {"task": task, "level": level, "episodes": n, "kept": kept, "resolution": list(image_shape),
-            "fps": fps, "vcodec": vcodec, "preset": preset, "encoder_threads": encoder_threads,
+            "fps": fps, "vcodec": vcodec, "preset": preset, "encoder_threads": encoder_threads, "crf": crf,
+            "pix_fmt": pix_fmt,
             "episodes_per_s": round(n / wall, 3),
             "frames_per_episode": round(frames / max(kept, 1), 1),
             "record_s_per_episode": round(t_record / n, 4),  # sampling, simulation, rendering, labels

@@ -96,6 +96,31 @@ def test_decoded_frames_show_the_recorded_scene(built):
     assert np.abs(other - obs["rgb_top"].astype(np.float32)).mean() > 8.0
 
 
+def test_the_default_codec_keeps_the_rendered_pixels(tmp_path):
+    """The models read these frames through a tower pretrained on raw renders: the default codec (crf 18, 4:4:4
+    chroma) decodes close to the render, much closer than LeRobot's default quality (crf 30, 4:2:0), which cut
+    the tower's per-object shape accuracy from 92% to 73% (conf/demos/default.yaml)."""
+    from pipelines.sim.world import WorldConfig
+    from pipelines.tasks.env import TabletopEnv
+
+    env = TabletopEnv("vima", "visual_manipulation", "L1", WorldConfig(image_height=64, image_width=128),
+                      segmentation=False, render_assets=False)
+    ep = ddemos.record_oracle_episode(env, 20001, 10)
+    env.close()
+    cfg = compose()
+    errs = {}
+    for name, kw in (("default", {"crf": cfg.demos.crf, "pix_fmt": cfg.demos.pix_fmt}),
+                     ("lerobot", {"crf": 30, "pix_fmt": "yuv420p"})):
+        w = ddemos.DemoWriter(tmp_path / name, 10, (64, 128), **kw)
+        w.add_episode(ep)
+        w.finalize()
+        ds, _ = ddemos.load_demos(tmp_path / name)
+        errs[name] = float(np.mean([np.abs(ds[t]["observation.images.top"].numpy().transpose(1, 2, 0) * 255
+                                           - ep.frames[t].images["top"].astype(np.float32)).mean()
+                                    for t in range(0, len(ep.frames), 5)]))
+    assert errs["default"] < 1.5 and errs["default"] < 0.75 * errs["lerobot"], errs
+
+
 def test_state_action_and_task_indices(built):
     tmp, cfg, _ = built
     root = tmp / "demos" / "lerobot"
@@ -259,7 +284,8 @@ def test_a_missing_or_corrupted_input_names_the_file(built, tmp_path):
                                              ("demos.seed_start=99999", "demos.seed_start"),
                                              ("demos.episodes=0", "demos.episodes"),
                                              ("demos.workers=-1", "demos.workers"),
-                                             ("demos.workers=two", "demos.workers")])
+                                             ("demos.workers=two", "demos.workers"),
+                                             ("demos.pix_fmt=yuv999p", "demos.pix_fmt")])
 def test_bad_settings_name_the_field(tmp_path, override, field):
     with pytest.raises(ValueError, match=field):
         demos.run(_cfg(tmp_path, override))
