@@ -43,7 +43,9 @@ slot; :class:`SlotCaption` replaces each pointer word by the words of that slot'
 argmax class), so a name is copied, never guessed from the scene. Training targets come from
 the labels (:func:`pipelines.models.demo_clips.slot_caption_targets`). The pixels' change is
 measured on a cached 12-channel colour signature per cell (:func:`pixel_signature`), not on the
-tower's contextual features.
+tower's contextual features. Where the moved object went is copied the same way: ``[POS]`` (a peg,
+relative to the span of the video's moves: :func:`place_index`) and ``[REG]`` (the 3 x 3 table region
+of "the top left of the table", from the slot's absolute place in the top image: :func:`region_index`).
 
 Which frames: :func:`keyframe_indices` finds, from the pixels alone, the frames at which the
 scene rests between actions (the tool returns out of view after every pick-and-place: runs of
