@@ -44,6 +44,7 @@ import math
 import time
 from collections import Counter
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -321,7 +322,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     trained = train_phases("actor", net, [Phase("train", tc, batch_fn)], lambda m, b: m.loss(b),
                            checkpoint_dir=_abs(ac.checkpoint_dir), eval_fn=eval_fn,
                            fingerprint_base={"model": mcfg.to_dict(), "seed": int(cfg.seed),
-                                             "data": sidecar_hash(demos), "frames": ac.frames, "shift": shift,
+                                             "data": sidecar_hash(demos), "dataset": dataset_hash(demos),
+                                             "frames": ac.frames, "shift": shift,
                                              "test_per_task": int(ac.test_per_task),
                                              "code": code_hash(*code_modules())})
     if not trained.is_main:
@@ -413,6 +415,32 @@ rotation within {ac.rotation_tolerance_deg} degrees; rollout: mean score driving
 |---|---|---|---|---|---|
 {rows}
 """
+
+
+def dataset_hash(root: str | Path) -> str:
+    """Identifies a LeRobot dataset by the bytes of every file under ``root`` (videos included) in checkpoint
+    fingerprints. The sub-goal sidecar alone (``sidecar_hash``) does not change when the same episodes are
+    re-encoded: after ``demos.crf`` / ``demos.pix_fmt`` changed, this stage resumed its finished checkpoint
+    of the old frames and called it trained (2026-12-24).
+
+    >>> import tempfile
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     _ = (Path(d) / "a.mp4").write_bytes(b"x")
+    ...     h1 = dataset_hash(d)
+    ...     _ = (Path(d) / "a.mp4").write_bytes(b"y")
+    ...     h1 != dataset_hash(d), len(h1)
+    (True, 16)
+    """
+    import hashlib
+
+    h = hashlib.sha256()
+    base = Path(root)
+    for f in sorted(q for q in base.rglob("*") if q.is_file()):
+        h.update(f.relative_to(base).as_posix().encode())
+        with f.open("rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()[:16]
 
 
 def code_modules() -> list:

@@ -189,6 +189,23 @@ def test_train_actor_stage_few_steps_lowers_the_loss_and_round_trips(tiny_ravens
     assert "ILActor.from_pretrained" in (tmp_path / "actor" / "README.md").read_text()
 
 
+def test_the_stage_starts_afresh_when_the_datasets_bytes_change(tiny_ravens, tmp_path):
+    """The same episodes and labels re-encoded (another codec) are other training data: a finished checkpoint
+    of the old bytes is not resumed (it was, when the fingerprint knew only the sub-goal sidecar)."""
+    import shutil
+
+    from pipelines import train_actor
+
+    demos = tmp_path / "lerobot"
+    shutil.copytree(tiny_ravens, demos)
+    cfg = _stage_cfg(demos, tmp_path / "run", train={"max_steps": 4, "checkpoint_every": 4})
+    assert not train_actor.run(cfg)["train"]["resumed"]
+    assert train_actor.run(cfg)["train"]["resumed"]                 # nothing changed: the checkpoint is reused
+    info = demos / "meta" / "info.json"
+    info.write_text(info.read_text() + "\n")                        # any other byte of the dataset
+    assert not train_actor.run(cfg)["train"]["resumed"]
+
+
 def test_stage_config_errors_name_the_field(tiny_ravens, tmp_path):
     from pipelines import train_actor
     from pipelines.config import ConfigError
