@@ -259,7 +259,8 @@ demos:
   image_height: null
   image_width: null
   vcodec: h264
-  crf: 30
+  crf: 18
+  pix_fmt: yuv444p
   gop: 2
   preset: null
   encoder_threads: null
@@ -496,6 +497,7 @@ captioner:
     - right
     place_nouns:
     - peg
+    region_bounds: auto
     tokenizer: words
     max_new_tokens: 80
     frame_deltas: true
