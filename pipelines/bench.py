@@ -12,6 +12,7 @@ Commands:
     python -m pipelines.bench omp                 # reports/bench/omp.json: training speed per OpenMP wait policy
     python -m pipelines.bench sentence            # reports/bench/sentence.json: the sentence model per backend
     python -m pipelines.bench perception          # reports/bench/perception.json: pixel perceptors on vima L1
+    python -m pipelines.bench codec               # reports/bench/codec.json: the tower through each demo codec
 
 ``sentence`` loads the bundled all-MiniLM-L6-v2 with each backend of
 :func:`pipelines.planning.retrieval.load_sentence_model` (``light``, ``sentence_transformers``) in a fresh
@@ -25,6 +26,12 @@ and the prompt images (found at IoU >= 0.5, named exactly as the prompt names th
 ``locate(description)`` on the table image hits the described object (IoU >= 0.5) for ``gcmp`` (its
 answer checked by the tower, the default), ``gcmp_decoder`` (``verify: none``: the decoder alone) and
 ``classical``. Needs ``models/gcmp``.
+
+``codec`` passes ``--episodes`` x 15 test_id scenes of ``data/scenes`` (300 by default) through h264 at each
+(crf, pixel format) of ``--settings`` (the demos' encoder, :func:`codec_roundtrip`) and scores the vision tower
+of ``models/vision`` on the decoded images against the raw renders it was pretrained on: per-object
+(``*_instance_acc``) and per-cell accuracy, mean absolute pixel error and bytes per frame (an upper bound: the
+scenes are unrelated images, a demo's frames are not). Needs ``data/scenes`` and ``models/vision``.
 
 ``sim`` measures render frames/s per camera (RGB and segmentation), physics steps/s, and oracle
 episodes/s (and mean score) per task of every suite, all in one process pinned to one core
@@ -218,6 +225,69 @@ def _write(name: str, result: dict, out: str | None = None) -> Path:
     return path
 
 
+def codec_roundtrip(images, crf: int, pix_fmt: str, codec: str = "h264", gop: int = 2):
+    """``images`` (N, H, W, 3) uint8 encoded as one video at (``crf``, ``pix_fmt``) with PyAV, as the demos stage
+    encodes its episodes, and decoded again: (decoded images, bytes of the encoded stream).
+
+    >>> import numpy as np
+    >>> x = np.random.default_rng(0).integers(0, 255, (4, 32, 64, 3), dtype=np.uint8)
+    >>> fine, coarse = codec_roundtrip(x, 0, "yuv444p")[0], codec_roundtrip(x, 40, "yuv420p")[0]
+    >>> fine.shape == x.shape, bool(np.abs(fine - x.astype(int)).mean() < np.abs(coarse - x.astype(int)).mean())
+    (True, True)
+    """
+    import io
+
+    import av
+    import numpy as np
+
+    buf = io.BytesIO()
+    with av.open(buf, "w", format="mp4") as box:
+        stream = box.add_stream(codec, rate=10)
+        stream.width, stream.height, stream.pix_fmt = images.shape[2], images.shape[1], pix_fmt
+        stream.options = {"crf": str(crf), "g": str(gop)}
+        for im in images:
+            for packet in stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(im), format="rgb24")):
+                box.mux(packet)
+        for packet in stream.encode():
+            box.mux(packet)
+    size = buf.getbuffer().nbytes
+    buf.seek(0)
+    with av.open(buf) as box:
+        out = np.stack([f.to_ndarray(format="rgb24") for f in box.decode(video=0)])
+    return out, size
+
+
+def bench_codec(scenes: int = 300, settings: tuple[str, ...] = ("raw", "30:yuv420p", "30:yuv444p", "23:yuv444p",
+                                                                   "18:yuv444p", "0:yuv444p")) -> dict[str, Any]:
+    """The vision tower's accuracy on ``scenes`` test_id scenes, raw and through each ``crf:pix_fmt`` setting."""
+    import numpy as np
+
+    from pipelines.datasets.scenes import SceneStore
+    from pipelines.models.vision import VisionEncoder
+    from pipelines.pretrain_vision import COLUMNS, SceneTensors, evaluate
+
+    tower_dir = ROOT / "models" / "vision"
+    classes = json.loads((tower_dir / "config.json").read_text())["classes"]
+    rows = [r for r in SceneStore(ROOT / "data" / "scenes").rows("test", COLUMNS) if r["distribution"] == "id"]
+    data = SceneTensors(rows[:scenes], classes)
+    model = VisionEncoder.from_pretrained(tower_dir)
+    raw = data.images.copy()
+    out: dict[str, Any] = {"scenes": len(data), "image": list(raw.shape[1:3]), "settings": {}}
+    for setting in settings:
+        if setting == "raw":
+            data.images, size = raw, None
+        else:
+            crf, pix = setting.split(":")
+            data.images, size = codec_roundtrip(raw, int(crf), pix)
+        acc = evaluate(model, data)
+        out["settings"][setting] = {
+            **{k: v for k, v in acc.items() if k.endswith("_instance_acc") or k.endswith("_object_acc")},
+            "pixel_error": round(float(np.abs(data.images.astype(np.int16) - raw).mean()), 3),
+            "bytes_per_frame": None if size is None else int(size // len(raw))}
+    data.images = raw
+    return out
+
+
 def bench_omp(rounds: int = 2, steps: int = 8) -> dict[str, Any]:
     """Training samples/s of the vision tower and GCMP per (OMP_WAIT_POLICY, threads), each in a fresh
     process (the policy is read when torch loads); medians over ``rounds`` interleaved rounds."""
@@ -353,12 +423,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pipelines.bench", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("what", choices=["sim", "planning", "data", "models", "eval", "omp", "sentence",
-                                           "perception"])
+                                           "perception", "codec"])
     ap.add_argument("--episodes", type=int, default=20, help="oracle episodes per task (sim)")
     ap.add_argument("--tasks", default="", help="comma list of tasks (sim; default all)")
     ap.add_argument("--suites", default="", help="comma list of suites (sim; default all)")
     ap.add_argument("--cores", default="", help="CPU ids to pin to, or 'all' (default: one core, 0; eval: all)")
     ap.add_argument("--agent", default="ramp", help="agent config (eval)")
+    ap.add_argument("--settings", default="", help="comma list of raw | crf:pix_fmt (codec)")
     ap.add_argument("--out", default="", help="JSON path (default reports/bench/<what>.json)")
     args = ap.parse_args(argv)
     if args.episodes < 1:
@@ -380,6 +451,10 @@ def main(argv: list[str] | None = None) -> int:
     elif args.what == "perception":
         result = {"benchmark": "perception", **meta,
                   **bench_perception(args.episodes, tasks=[t for t in args.tasks.split(",") if t] or None)}
+    elif args.what == "codec":
+        sel = tuple(x for x in args.settings.split(",") if x)
+        result = {"benchmark": "codec", **meta, **(bench_codec(args.episodes * 15, sel) if sel
+                                                   else bench_codec(args.episodes * 15))}
     elif args.what == "sentence":
         result = {"benchmark": "sentence", **meta, **bench_sentence()}
     elif args.what == "omp":

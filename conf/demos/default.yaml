@@ -22,7 +22,8 @@ pix_fmt: yuv444p          # the models read these frames through the vision towe
                           # renders. Its per-object accuracy on 300 test scenes (shape / texture) is 92.4 / 97.8 raw,
                           # 72.7 / 88.5 through h264 crf 30 yuv420p (the old setting), 85.8 / 96.2 at crf 30 yuv444p,
                           # 90.7 / 97.5 at crf 23 yuv444p, 91.6 / 98.2 at crf 18 yuv444p, for ~2.3x the bytes of crf 30
-                          # yuv420p (2026-12-24). Agents read raw renders, so the compressed frames were also a domain
+                          # yuv420p (2026-12-24, `python -m pipelines.bench codec --cores all`). Agents read raw renders,
+                          # so the compressed frames were also a domain
                           # gap between training and use. libsvtav1 takes yuv420p only
 gop: 2                    # keyframe interval: small = cheap random access when decoding single frames
 preset: null              # encoder speed preset (codec-specific; null = the codec's default)
