@@ -44,7 +44,6 @@ import math
 import time
 from collections import Counter
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -261,7 +260,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     from pipelines.datasets.actor_steps import load_steps, split_episodes
     from pipelines.datasets.scenes import staged_output, write_json
     from pipelines.models.actor import ActorNet, ILActor
-    from pipelines.models.demo_clips import code_hash, sidecar_hash
+    from pipelines.models.demo_clips import code_hash, dataset_hash, sidecar_hash
     from pipelines.models.training import EpochSampler, LearningCurve, Phase, TrainConfig, train_phases
     from pipelines.planning.retrieval import embed, load_sentence_model
     from pipelines.sim.world import World
@@ -415,32 +414,6 @@ rotation within {ac.rotation_tolerance_deg} degrees; rollout: mean score driving
 |---|---|---|---|---|---|
 {rows}
 """
-
-
-def dataset_hash(root: str | Path) -> str:
-    """Identifies a LeRobot dataset by the bytes of every file under ``root`` (videos included) in checkpoint
-    fingerprints. The sub-goal sidecar alone (``sidecar_hash``) does not change when the same episodes are
-    re-encoded: after ``demos.crf`` / ``demos.pix_fmt`` changed, this stage resumed its finished checkpoint
-    of the old frames and called it trained (2026-12-24).
-
-    >>> import tempfile
-    >>> with tempfile.TemporaryDirectory() as d:
-    ...     _ = (Path(d) / "a.mp4").write_bytes(b"x")
-    ...     h1 = dataset_hash(d)
-    ...     _ = (Path(d) / "a.mp4").write_bytes(b"y")
-    ...     h1 != dataset_hash(d), len(h1)
-    (True, 16)
-    """
-    import hashlib
-
-    h = hashlib.sha256()
-    base = Path(root)
-    for f in sorted(q for q in base.rglob("*") if q.is_file()):
-        h.update(f.relative_to(base).as_posix().encode())
-        with f.open("rb") as fh:
-            for block in iter(lambda: fh.read(1 << 20), b""):
-                h.update(block)
-    return h.hexdigest()[:16]
 
 
 def code_modules() -> list:

@@ -325,6 +325,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         BucketSampler,
         caption_examples,
         code_hash,
+        dataset_hash,
         load_demo_episodes,
         renamable_classes,
         sidecar_hash,
@@ -455,6 +456,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
     base_fp = {"model": mcfg.to_dict(), "seed": int(cfg.seed), "rename": rename_p,
                "data": sidecar_hash(demos) + (sidecar_hash(ravens) if ravens_test else ""),
+               "dataset": dataset_hash(demos) + (dataset_hash(ravens) if ravens_test else ""),  # the frames' bytes
                "code": code_hash(*code_modules()), "tower": tower_hash(mcfg.vision_source), "clips": bool(cc.clips),
                "copy": {k: list(v) for k, v in copy.items()},
                "test_per_task": int(cc.test_per_task)}

@@ -210,6 +210,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     from pipelines.models.demo_clips import (
         FrameCache,
         code_hash,
+        dataset_hash,
         renamable_classes,
         reward_examples,
         sidecar_hash,
@@ -306,7 +307,10 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     def loss_fn(m, batch):
         return m.loss(batch)
 
+    trained_on = [demos] + [_abs(spec["demos_dir"]) for spec in (rc.get("more_suites") or {}).values()
+                            if spec and (_abs(spec["demos_dir"]) / "meta" / "info.json").exists()]
     base_fp = {"model": mcfg.to_dict(), "seed": int(cfg.seed), "data": sidecar_hash(demos), "foreign": foreign,
+               "dataset": [dataset_hash(d) for d in trained_on],  # the frames' bytes, not only the labels
                "rename": rename_p, "others": others, "swapped": bool(rc.get("swapped_pairs", False)),
                "sets": {k: len(v) for k, v in sets.items()},
                "more_suites": OmegaConf.to_container(rc.get("more_suites") or {}, resolve=True),

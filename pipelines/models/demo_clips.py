@@ -453,6 +453,33 @@ def sidecar_hash(root: str | Path) -> str:
     return hashlib.sha256(p.read_bytes()).hexdigest()[:16] if p.exists() else ""
 
 
+def dataset_hash(root: str | Path) -> str:
+    """Identifies a LeRobot dataset by the bytes of every file under ``root`` (videos included) in checkpoint
+    fingerprints. The sub-goal sidecar alone (``sidecar_hash``) does not change when the same episodes are
+    re-encoded: after ``demos.crf`` / ``demos.pix_fmt`` changed, ``train_actor`` resumed its finished
+    checkpoint of the old frames and called it trained (2026-12-24). Every stage that trains on demos
+    (captioner, reward, actor) keeps it in its fingerprint.
+
+    >>> import tempfile
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     _ = (Path(d) / "a.mp4").write_bytes(b"x")
+    ...     h1 = dataset_hash(d)
+    ...     _ = (Path(d) / "a.mp4").write_bytes(b"y")
+    ...     h1 != dataset_hash(d), len(h1)
+    (True, 16)
+    """
+    import hashlib
+
+    h = hashlib.sha256()
+    base = Path(root)
+    for f in sorted(q for q in base.rglob("*") if q.is_file()):
+        h.update(f.relative_to(base).as_posix().encode())
+        with f.open("rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()[:16]
+
+
 def tower_hash(source: str | Path) -> str:
     """Identifies a frozen vision tower in checkpoint fingerprints: the bytes of a local tower directory
     (``models/vision``: its config and weights), else the source string itself (a hub id, "scratch").
