@@ -13,6 +13,7 @@ Commands:
     python -m pipelines.bench sentence            # reports/bench/sentence.json: the sentence model per backend
     python -m pipelines.bench perception          # reports/bench/perception.json: pixel perceptors on vima L1
     python -m pipelines.bench codec               # reports/bench/codec.json: the tower through each demo codec
+    python -m pipelines.bench rotation            # reports/bench/rotation.json: turns read from the demos' pixels
 
 ``sentence`` loads the bundled all-MiniLM-L6-v2 with each backend of
 :func:`pipelines.planning.retrieval.load_sentence_model` (``light``, ``sentence_transformers``) in a fresh
@@ -32,6 +33,13 @@ answer checked by the tower, the default), ``gcmp_decoder`` (``verify: none``: t
 of ``models/vision`` on the decoded images against the raw renders it was pretrained on: per-object
 (``*_instance_acc``) and per-cell accuracy, mean absolute pixel error and bytes per frame (an upper bound: the
 scenes are unrelated images, a demo's frames are not). Needs ``data/scenes`` and ``models/vision``.
+
+``rotation`` reads every "rotate the X N degrees" sub-goal of the demo datasets of ``--demos`` (a comma list
+of ``lerobot/`` folders; the vima demos and their held-out set by default) and estimates N from the frames at
+the sub-goal's boundaries with :func:`pipelines.models.rotation.estimate_rotation` (pixels only): per task
+and dataset the share exact (to the 5 degrees the labels round to), within 10 degrees, and snapped to the
+angles the first dataset's sub-instructions say (:func:`~pipelines.models.rotation.snap_angle`: what a copy
+pointer with that vocabulary would write), with the worst misses. Needs the demos stages' outputs.
 
 ``sim`` measures render frames/s per camera (RGB and segmentation), physics steps/s, and oracle
 episodes/s (and mean score) per task of every suite, all in one process pinned to one core
@@ -288,6 +296,59 @@ def bench_codec(scenes: int = 300, settings: tuple[str, ...] = ("raw", "30:yuv42
     return out
 
 
+ROTATE_TEXT = r"rotate the (.+?) (\d+) degrees( clockwise)?"
+
+
+def bench_rotation(roots: tuple[str, ...] = ("data/demos/lerobot", "data/demos_heldout/lerobot")) -> dict[str, Any]:
+    """How well the pixel rotation estimate reads the angle of every rotation sub-goal of the demos at ``roots``."""
+    import re
+    from collections import defaultdict
+
+    from pipelines.models.demo_clips import load_demo_episodes
+    from pipelines.models.rotation import angle_distance, estimate_rotation, snap_angle
+
+    rx = re.compile(ROTATE_TEXT)
+    vocab: list[int] = []
+    out: dict[str, Any] = {"roots": list(roots), "datasets": {}}
+    for n_root, root in enumerate(roots):
+        path = Path(root) if Path(root).is_absolute() else ROOT / root
+        if not path.exists():
+            raise FileNotFoundError(f"bench rotation: {path} does not exist (run the demos stages first)")
+        cases = []
+        for ep in load_demo_episodes(path, keep="boundaries"):
+            b = ep.boundaries
+            for j, sub in enumerate(ep.sub_instructions):
+                m = rx.search(sub["text"])
+                if m:
+                    true = int(m.group(2)) * (-1 if m.group(3) else 1)
+                    est = estimate_rotation(ep.frames[min(b[j], ep.length - 1)],
+                                            ep.frames[min(b[j + 1], ep.length - 1)])
+                    cases.append((ep.task, ep.seed, true, None if est is None else est.degrees))
+        if n_root == 0:
+            vocab = sorted({c[2] for c in cases})
+        per: dict[str, dict[str, Any]] = defaultdict(lambda: {"n": 0, "exact": 0, "within_10": 0, "snapped": 0,
+                                                              "none": 0})
+        misses = []
+        for task, seed, true, est in cases:
+            for key in (task, "all"):
+                r = per[key]
+                r["n"] += 1
+                if est is None:
+                    r["none"] += 1
+                    continue
+                r["exact"] += int(angle_distance(est, true) == 0)
+                r["within_10"] += int(angle_distance(est, true) <= 10)
+                r["snapped"] += int(snap_angle(est, vocab) == true)
+            if est is None or angle_distance(est, true) > 10:
+                misses.append({"task": task, "seed": seed, "true": true, "estimate": est})
+        for r in per.values():
+            for k in ("exact", "within_10", "snapped"):
+                r[f"{k}_rate"] = round(r[k] / r["n"], 4) if r["n"] else None
+        out["datasets"][root] = {"per_task": dict(per), "misses": misses[:20]}
+    out["vocabulary"] = vocab
+    return out
+
+
 def bench_omp(rounds: int = 2, steps: int = 8) -> dict[str, Any]:
     """Training samples/s of the vision tower and GCMP per (OMP_WAIT_POLICY, threads), each in a fresh
     process (the policy is read when torch loads); medians over ``rounds`` interleaved rounds."""
@@ -423,13 +484,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pipelines.bench", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("what", choices=["sim", "planning", "data", "models", "eval", "omp", "sentence",
-                                           "perception", "codec"])
+                                           "perception", "codec", "rotation"])
     ap.add_argument("--episodes", type=int, default=20, help="oracle episodes per task (sim)")
     ap.add_argument("--tasks", default="", help="comma list of tasks (sim; default all)")
     ap.add_argument("--suites", default="", help="comma list of suites (sim; default all)")
     ap.add_argument("--cores", default="", help="CPU ids to pin to, or 'all' (default: one core, 0; eval: all)")
     ap.add_argument("--agent", default="ramp", help="agent config (eval)")
     ap.add_argument("--settings", default="", help="comma list of raw | crf:pix_fmt (codec)")
+    ap.add_argument("--demos", default="", help="comma list of demo lerobot/ folders (rotation)")
     ap.add_argument("--out", default="", help="JSON path (default reports/bench/<what>.json)")
     args = ap.parse_args(argv)
     if args.episodes < 1:
@@ -455,6 +517,9 @@ def main(argv: list[str] | None = None) -> int:
         sel = tuple(x for x in args.settings.split(",") if x)
         result = {"benchmark": "codec", **meta, **(bench_codec(args.episodes * 15, sel) if sel
                                                    else bench_codec(args.episodes * 15))}
+    elif args.what == "rotation":
+        roots = tuple(x for x in args.demos.split(",") if x)
+        result = {"benchmark": "rotation", **meta, **(bench_rotation(roots) if roots else bench_rotation())}
     elif args.what == "sentence":
         result = {"benchmark": "sentence", **meta, **bench_sentence()}
     elif args.what == "omp":
