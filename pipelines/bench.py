@@ -300,7 +300,9 @@ ROTATE_TEXT = r"rotate the (.+?) (\d+) degrees( clockwise)?"
 
 
 def bench_rotation(roots: tuple[str, ...] = ("data/demos/lerobot", "data/demos_heldout/lerobot")) -> dict[str, Any]:
-    """How well the pixel rotation estimate reads the angle of every rotation sub-goal of the demos at ``roots``."""
+    """How well the pixel rotation estimate reads the angle of every rotation sub-goal of the demos at ``roots``,
+    from the sub-goal's boundary frames (``boundaries``) and from the captioner's key frames around it
+    (``keyframes``: the last key frame at or before its start, the key frame after it nearest its settled end)."""
     import re
     from collections import defaultdict
 
@@ -310,41 +312,54 @@ def bench_rotation(roots: tuple[str, ...] = ("data/demos/lerobot", "data/demos_h
     rx = re.compile(ROTATE_TEXT)
     vocab: list[int] = []
     out: dict[str, Any] = {"roots": list(roots), "datasets": {}}
+
+    def angle(a, z) -> int | None:
+        est = estimate_rotation(a, z)
+        return None if est is None else est.degrees
+
     for n_root, root in enumerate(roots):
         path = Path(root) if Path(root).is_absolute() else ROOT / root
         if not path.exists():
             raise FileNotFoundError(f"bench rotation: {path} does not exist (run the demos stages first)")
         cases = []
-        for ep in load_demo_episodes(path, keep="boundaries"):
-            b = ep.boundaries
+        for ep in load_demo_episodes(path, keep="keyframes+boundaries"):
+            b, kf, last = ep.boundaries, sorted(ep.keyframes), ep.length - 1
             for j, sub in enumerate(ep.sub_instructions):
                 m = rx.search(sub["text"])
-                if m:
-                    true = int(m.group(2)) * (-1 if m.group(3) else 1)
-                    est = estimate_rotation(ep.frames[min(b[j], ep.length - 1)],
-                                            ep.frames[min(b[j + 1], ep.length - 1)])
-                    cases.append((ep.task, ep.seed, true, None if est is None else est.degrees))
+                if not m:
+                    continue
+                true = int(m.group(2)) * (-1 if m.group(3) else 1)
+                k0 = max([k for k in kf if k <= b[j]], default=kf[0])
+                after = [k for k in kf if k > k0] or [kf[-1]]
+                k1 = min(after, key=lambda k: abs(k - b[j + 1]))
+                cases.append((ep.task, ep.seed, true, {
+                    "boundaries": angle(ep.frames[min(b[j], last)], ep.frames[min(b[j + 1], last)]),
+                    "keyframes": angle(ep.frames[k0], ep.frames[k1])}))
         if n_root == 0:
             vocab = sorted({c[2] for c in cases})
-        per: dict[str, dict[str, Any]] = defaultdict(lambda: {"n": 0, "exact": 0, "within_10": 0, "snapped": 0,
-                                                              "none": 0})
-        misses = []
-        for task, seed, true, est in cases:
-            for key in (task, "all"):
-                r = per[key]
-                r["n"] += 1
-                if est is None:
-                    r["none"] += 1
-                    continue
-                r["exact"] += int(angle_distance(est, true) == 0)
-                r["within_10"] += int(angle_distance(est, true) <= 10)
-                r["snapped"] += int(snap_angle(est, vocab) == true)
-            if est is None or angle_distance(est, true) > 10:
-                misses.append({"task": task, "seed": seed, "true": true, "estimate": est})
-        for r in per.values():
-            for k in ("exact", "within_10", "snapped"):
-                r[f"{k}_rate"] = round(r[k] / r["n"], 4) if r["n"] else None
-        out["datasets"][root] = {"per_task": dict(per), "misses": misses[:20]}
+        res: dict[str, Any] = {}
+        for frames in ("boundaries", "keyframes"):
+            per: dict[str, dict[str, Any]] = defaultdict(lambda: {"n": 0, "exact": 0, "within_10": 0, "snapped": 0,
+                                                                  "none": 0})
+            misses = []
+            for task, seed, true, ests in cases:
+                est = ests[frames]
+                for key in (task, "all"):
+                    r = per[key]
+                    r["n"] += 1
+                    if est is None:
+                        r["none"] += 1
+                        continue
+                    r["exact"] += int(angle_distance(est, true) == 0)
+                    r["within_10"] += int(angle_distance(est, true) <= 10)
+                    r["snapped"] += int(snap_angle(est, vocab) == true)
+                if est is None or angle_distance(est, true) > 10:
+                    misses.append({"task": task, "seed": seed, "true": true, "estimate": est})
+            for r in per.values():
+                for k in ("exact", "within_10", "snapped"):
+                    r[f"{k}_rate"] = round(r[k] / r["n"], 4) if r["n"] else None
+            res[frames] = {"per_task": dict(per), "misses": misses[:20]}
+        out["datasets"][root] = res
     out["vocabulary"] = vocab
     return out
 
