@@ -36,9 +36,9 @@ scenes are unrelated images, a demo's frames are not). Needs ``data/scenes`` and
 
 ``rotation`` reads every "rotate the X N degrees" sub-goal of the demo datasets of ``--demos`` (a comma list
 of ``lerobot/`` folders; the vima demos and their held-out set by default) and estimates N from the frames at
-the sub-goal's boundaries with :func:`pipelines.models.rotation.estimate_rotation` (pixels only): per task
+the sub-goal's boundaries with :func:`pipelines.models.demo_clips.estimate_rotation` (pixels only): per task
 and dataset the share exact (to the 5 degrees the labels round to), within 10 degrees, and snapped to the
-angles the first dataset's sub-instructions say (:func:`~pipelines.models.rotation.snap_angle`: what a copy
+angles the first dataset's sub-instructions say (:func:`~pipelines.models.demo_clips.snap_angle`: what a copy
 pointer with that vocabulary would write), with the worst misses. Needs the demos stages' outputs.
 
 ``sim`` measures render frames/s per camera (RGB and segmentation), physics steps/s, and oracle
@@ -306,8 +306,7 @@ def bench_rotation(roots: tuple[str, ...] = ("data/demos/lerobot", "data/demos_h
     import re
     from collections import defaultdict
 
-    from pipelines.models.demo_clips import load_demo_episodes
-    from pipelines.models.rotation import angle_distance, estimate_rotation, snap_angle
+    from pipelines.models.demo_clips import angle_distance, estimate_rotation, load_demo_episodes, snap_angle
 
     rx = re.compile(ROTATE_TEXT)
     vocab: list[int] = []

@@ -168,7 +168,8 @@ class FrameStore:
 
 def decode_set(model, store: FrameStore, name: str, episodes: list, batch_size: int) -> list:
     """Greedy outputs of every episode of one evaluation set: sub-instruction lists, or with a slot
-    model :class:`~pipelines.models.captioner.SlotCaption` objects (render with ``.text()``)."""
+    model :class:`~pipelines.models.captioner.SlotCaption` objects (render with ``.text()``; the rotations'
+    angles read from the episodes' key frames, ``.text(angles=False)`` keeps the decoder's)."""
     import torch
 
     from pipelines.models.captioner import parse_caption, select_frames
@@ -183,7 +184,8 @@ def decode_set(model, store: FrameStore, name: str, episodes: list, batch_size: 
         for s in range(0, len(ix), batch_size):
             part = ix[s:s + batch_size]
             pv = torch.stack([store.video(name, i, frames[i]) for i in part])
-            got = model.decode_slots(pv) if c.slots else [parse_caption(t) for t in model.generate(pv)]
+            raw = [[episodes[i].frames[f] for f in frames[i]] for i in part]   # the rotations' angles read from them
+            got = model.decode_slots(pv, frames=raw) if c.slots else [parse_caption(t) for t in model.generate(pv)]
             for i, t in zip(part, got, strict=True):
                 out[i] = t
     return out
@@ -268,6 +270,9 @@ def evaluate_set(model, store: FrameStore, name: str, episodes: list, batch_size
             extra["oracle_names"] = {k: round(m[k], 4) for k in ("sub_instruction_accuracy", "object_accuracy",
                                                                  "exact_match")}
             extra["slot_naming"] = slot_naming(model, outputs, episodes, known)
+        # the same captions with the angles the decoder wrote (what the pixel rotation fill adds, measured)
+        m = caption_metrics([parse_caption(o.text(angles=False)) for o in outputs], refs)
+        extra["decoder_angles"] = {k: round(m[k], 4) for k in ("sub_instruction_accuracy", "exact_match")}
     else:
         preds = outputs
     res: dict[str, Any] = {k: (round(v, 4) if isinstance(v, float) else v)

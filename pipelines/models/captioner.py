@@ -46,6 +46,11 @@ measured on a cached 12-channel colour signature per cell (:func:`pixel_signatur
 tower's contextual features. Where the moved object went is copied the same way: ``[POS]`` (a peg,
 relative to the span of the video's moves: :func:`place_index`) and ``[REG]`` (the 3 x 3 table region
 of "the top left of the table", from the slot's absolute place in the top image: :func:`region_index`).
+A rotation's angle is read from the pixels as well: the decoder writes a number before "degrees" (the angle is
+not a name any tag holds), and given the key frames themselves (:meth:`Captioner.decode_slots` ``frames``,
+:meth:`Captioner.caption`) the number is replaced by the turn between the two key frames of the transition the
+sentence's object slot is on (:func:`pipelines.models.demo_clips.estimate_rotation`, snapped to the angles the
+vocabulary says: :attr:`Captioner.angle_words`); ``SlotCaption.text(angles=False)`` keeps the decoder's.
 
 Which frames: :func:`keyframe_indices` finds, from the pixels alone, the frames at which the
 scene rests between actions (the tool returns out of view after every pick-and-place: runs of
@@ -450,6 +455,32 @@ PLACE_POINTER = "[POS]"
 #: the region pointer (``region_words``): the table region a slot's object is in, read from its absolute position in
 #: the top image (:func:`region_index`), never generated: "move the [TEX] [SHP] to the [REG] of the table"
 REGION_POINTER = "[REG]"
+#: the words after a rotation's angle ("rotate the [TEX] [SHP] 120 degrees[ clockwise]"): the decoder writes a
+#: number there, and a slot caption with the video's frames replaces it by the turn read from the pixels between
+#: the key frames of the transition its object slot is on (:func:`rotation_sentences`, :meth:`SlotCaption.text`)
+DEGREES, CLOCKWISE = "degrees", "clockwise"
+
+
+def rotation_sentences(words: Sequence[str], slots: Sequence[int | None]) -> list[tuple[int, int]]:
+    """(index of the angle word, key frame of the sentence's first pointed slot) of every sentence of a slot
+    caption that says "rotate ... <number> degrees" (a slot ``s`` is on the transition into key frame
+    ``s // 2``: two slot roles per frame); sentences without a pointed slot are skipped.
+
+    >>> rotation_sentences(["1.", "rotate", "the", "[TEX]", "[SHP]", "90", "degrees", "2.", "put", "the", "[SHP]"],
+    ...                    [None, None, None, 5, 5, None, None, None, None, None, 3])
+    [(5, 2)]
+    """
+    starts = [i for i, w in enumerate(words) if _NUMBER.fullmatch(w)]
+    bounds = list(zip([0] + starts, starts + [len(words)], strict=True))
+    out = []
+    for a, b in bounds:
+        if "rotate" not in words[a:b]:
+            continue
+        k = next((i for i in range(a, b - 1) if words[i].isdigit() and words[i + 1] == DEGREES), None)
+        slot = next((s for s in slots[a:b] if s is not None), None)
+        if k is not None and slot is not None:
+            out.append((k, int(slot) // 2))
+    return out
 PIXEL_BLOCKS = 2   # pixel signature of a tower cell: mean colour of 2 x 2 sub-blocks (12 channels)
 UNCHANGED = 0.02   # split_move: a cell whose change weight is below this is unchanged (the surroundings)
 
@@ -1061,13 +1092,37 @@ class SlotCaption:
     words: list[str]
     slots: list[int | None]
     names: list[tuple[str, ...]]
+    angles: list[int | None] = field(default_factory=list)  # per key frame: the turn since the one before (pixels)
+    angle_words: tuple[int, ...] = ()  # the angles the captioner's vocabulary says (signed: < 0 is clockwise)
 
-    def text(self, names: Sequence[tuple[str, ...]] | None = None) -> str:
+    def text(self, names: Sequence[tuple[str, ...]] | None = None, angles: bool = True) -> str:
+        """The caption with every pointer word replaced by its slot's words (``names``: other names per slot)
+        and, with ``angles`` and :attr:`angles` known, the angle of every rotation sentence replaced by the
+        turn read from the frames of its transition (snapped to :attr:`angle_words`, "... clockwise" below 0).
+
+        >>> SlotCaption(["1.", "rotate", "the", "[SHP]", "30", "degrees"], [None, None, None, 2, None, None],
+        ...             [("", "")] * 2 + [("", "letter A")], angles=[None, -85], angle_words=(30, 90, -90)).text()
+        '1. rotate the letter A 90 degrees clockwise'
+        """
+        from pipelines.models.demo_clips import snap_angle
+
         table = self.names if names is None else names
         parts = POINTER_WORDS + (PLACE_POINTER, REGION_POINTER)
+        fill: dict[int, list[str]] = {}
+        for k, frame in rotation_sentences(self.words, self.slots) if angles else ():
+            turn = self.angles[frame] if 0 <= frame < len(self.angles) else None
+            if turn is None:
+                continue
+            turn = snap_angle(turn, self.angle_words)
+            fill[k] = [str(abs(turn)), DEGREES] + ([CLOCKWISE] if turn < 0 else [])
+            fill[k + 1] = []
+            if k + 2 < len(self.words) and self.words[k + 2] == CLOCKWISE:
+                fill[k + 2] = []
         out = []
-        for w, s in zip(self.words, self.slots, strict=True):
-            if w in parts:
+        for i, (w, s) in enumerate(zip(self.words, self.slots, strict=True)):
+            if i in fill:
+                out.extend(fill[i])
+            elif w in parts:
                 k = parts.index(w)
                 ok = s is not None and 0 <= s < len(table) and k < len(table[s])
                 out.append(table[s][k] if ok else "")
@@ -1148,6 +1203,14 @@ class Captioner(nn.Module):
         [REG]."""
         return (POINTER_WORDS + ((PLACE_POINTER,) if self.places else ())
                 + ((REGION_POINTER,) if self.regions else ()))
+
+    @property
+    def angle_words(self) -> tuple[int, ...]:
+        """The rotation angles the vocabulary says: its number words that are multiples of 5 up to 180 (the
+        sub-instructions round turns to 5 degrees), also negative (clockwise) when it knows "clockwise"."""
+        vocab = self.tokenizer.get_vocab()
+        pos = sorted(int(w) for w in vocab if w.isdigit() and 0 < int(w) <= 180 and int(w) % 5 == 0)
+        return tuple(pos + ([-v for v in pos] if CLOCKWISE in vocab else []))
 
     @property
     def regions(self) -> list[str]:
@@ -1349,9 +1412,15 @@ class Captioner(nn.Module):
     # -- inference
     @torch.no_grad()
     def decode_slots(self, pixel_values: torch.Tensor, max_new_tokens: int | None = None,
-                     names: NameSet | None = None) -> list[SlotCaption]:
+                     names: NameSet | None = None, frames: Sequence[Sequence[np.ndarray]] | None = None
+                     ) -> list[SlotCaption]:
         """Greedy slot captions of a batch of GIT inputs: words (pointer words kept), the slot each pointer
-        word points at, and the tower's name of every slot (``slots`` models only), among ``names``."""
+        word points at, and the tower's name of every slot (``slots`` models only), among ``names``. With
+        ``frames`` (per video its K key frames, (H, W, 3) uint8, as ``pixel_values`` holds them) each
+        rotation sentence also gets the turn between the key frames of its transition
+        (:func:`~pipelines.models.demo_clips.estimate_rotation`, read only where a sentence needs it)."""
+        from pipelines.models.demo_clips import estimate_rotation
+
         tok = self.tokenizer
         b, k = pixel_values.shape[:2]
         was_training = self.training
@@ -1392,17 +1461,27 @@ class Captioner(nn.Module):
             names = [(tex[int(a)], shp[int(c)], places[int(table["place"][i, j])] if places else "",
                       regions[int(table["region"][i, j])] if regions else "")
                      for j, (a, c) in enumerate(zip(table["texture"][i], table["shape"][i], strict=True))]
-            out.append(SlotCaption(words, slots, names))
+            cap = SlotCaption(words, slots, names, angle_words=self.angle_words)
+            if frames is not None:
+                video = frames[i]
+                cap.angles = [None] * len(video)
+                for _, f in rotation_sentences(words, slots):
+                    if 1 <= f < len(video) and cap.angles[f] is None:
+                        est = estimate_rotation(np.asarray(video[f - 1]), np.asarray(video[f]))
+                        cap.angles[f] = None if est is None else est.degrees
+            out.append(cap)
         return out
 
     @torch.no_grad()
     def generate(self, pixel_values: torch.Tensor, max_new_tokens: int | None = None,
-                 names: NameSet | None = None) -> list[str]:
+                 names: NameSet | None = None, frames: Sequence[Sequence[np.ndarray]] | None = None) -> list[str]:
         """Greedy captions (raw text) of a batch of GIT inputs (see :meth:`pixel_values`); with ``slots``
         the pointer words are replaced by the words of the tags of the slots they point at, the most
-        probable of the names ``names`` allows (:func:`name_masks`; a model without slots ignores it)."""
+        probable of the names ``names`` allows (:func:`name_masks`; a model without slots ignores it), and
+        with ``frames`` (the key frames themselves) the rotations' angles by the turns read from them
+        (:meth:`decode_slots`)."""
         if self.config.slots:
-            return [c.text() for c in self.decode_slots(pixel_values, max_new_tokens, names)]
+            return [c.text() for c in self.decode_slots(pixel_values, max_new_tokens, names, frames)]
         tok = self.tokenizer
         b = pixel_values.shape[0]
         start = torch.full((b, 1), _bos(tok), dtype=torch.long,
@@ -1420,8 +1499,13 @@ class Captioner(nn.Module):
 
     @torch.no_grad()
     def caption(self, images: torch.Tensor, names: NameSet | None = None) -> list[list[str]]:
-        """Sub-instructions of each video: images (B, K, 3, H, W) in [0, 1]; ``names``: see :func:`name_masks`."""
-        return [parse_caption(t) for t in self.generate(self.pixel_values(images), names=names)]
+        """Sub-instructions of each video: images (B, K, 3, H, W) in [0, 1]; ``names``: see :func:`name_masks`.
+        A slot model reads the rotations' angles from these frames (:meth:`decode_slots`)."""
+        frames = None
+        if self.config.slots:
+            frames = list((images.detach().float().clamp(0, 1) * 255).round().to(torch.uint8)
+                          .permute(0, 1, 3, 4, 2).cpu().numpy())
+        return [parse_caption(t) for t in self.generate(self.pixel_values(images), names=names, frames=frames)]
 
     # -- persistence
     def base_state_dict(self) -> dict[str, torch.Tensor]:

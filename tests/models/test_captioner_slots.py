@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import torch
 from torch import nn
@@ -552,3 +553,43 @@ def test_place_words_are_validated_and_need_their_pointer_in_the_vocabulary():
     with pytest.raises(ValueError, match=r"\[POS\]"):
         Captioner(cfg, build_word_tokenizer(["a"] + TAGS["texture"] + TAGS["shape"] + list(POINTER_WORDS)),
                   tower=OneHotTower())
+
+
+def _turn_video() -> torch.Tensor:
+    """(1, 3, 3, H, W) in [0, 1]: a red L on a grey table, still, then turned 90 degrees counter-clockwise."""
+    table = np.full((*IMAGE, 3), 200, np.uint8)
+    patch = np.zeros((20, 20), bool)
+    patch[2:18, 7:12] = True
+    patch[13:18, 7:18] = True                                 # a bar with a foot to the right: an L
+    frames = []
+    for p in (patch, patch, np.rot90(patch)):
+        f = table.copy()
+        f[20:40, 50:70][p] = (180, 20, 20)
+        frames.append(f)
+    return torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2).float().div(255.0)[None]
+
+
+def test_a_rotation_sentence_gets_the_angle_read_from_its_transitions_frames():
+    text = "1. rotate the [TEX] [SHP] 30 degrees"
+    cfg = CaptionerConfig(frames=3, image_size=IMAGE, vision_source="scratch",
+                          vision={**TINY_VISION, "classes": CLASSES}, select_cells=4, pool=1, cell_dim=8,
+                          git=TINY_GIT, max_new_tokens=10, tags=TAGS, slots=True)
+    torch.manual_seed(0)
+    tok = build_word_tokenizer([text, "rotate 30 60 90 120 150 degrees"] + TAGS["texture"] + TAGS["shape"]
+                               + list(POINTER_WORDS))
+    m = Captioner(cfg, tok)
+    assert m.angle_words == (30, 60, 90, 120, 150)            # no "clockwise" in the vocabulary: no negatives
+    imgs = _turn_video()
+    pv = m.pixel_values(imgs)
+    enc = m.encode_texts([text])
+    labels = torch.full_like(enc["input_ids"], -100)
+    labels[torch.isin(enc["input_ids"], torch.tensor(m.pointer_ids))] = 4   # frame 2's moved slot
+    _overfit(m, {"pixel_values": pv, "pointer_labels": labels, **enc}, 60)
+    m.eval()
+    raw = [list((imgs[0].permute(0, 2, 3, 1) * 255).round().to(torch.uint8).numpy())]
+    out = m.decode_slots(pv, frames=raw)[0]
+    assert out.words[-2:] == ["30", "degrees"] and out.slots[3] == 4        # the decoder learnt the label's 30
+    assert out.angles[2] is not None and abs(out.angles[2] - 90) <= 10      # the pixels say 90
+    assert out.text().endswith("90 degrees") and out.text(angles=False).endswith("30 degrees")
+    assert m.caption(imgs)[0][0].endswith("90 degrees")                     # the tool path reads its frames too
+    assert m.decode_slots(pv)[0].text().endswith("30 degrees")              # without frames: the decoder's angle

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from pipelines.models.rotation import angle_distance, estimate_rotation, snap_angle
+from pipelines.models.demo_clips import angle_distance, estimate_rotation, snap_angle
 from pipelines.sim import ObjectInstance, World, WorldConfig
 
 
