@@ -201,6 +201,8 @@ stages:
       - pipelines/models/training.py
       - pipelines/models/vision.py
       - pipelines/datasets/demos.py
+      - pipelines/sim/textures.py   # the palette of plain colours
+      - conf/suite/ravens.yaml      # the ravens colours test_ravens_constrained allows
       - models/vision
       - data/demos
       - data/demos_heldout

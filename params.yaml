@@ -441,6 +441,7 @@ captioner:
   repo_id: local/vima_demos
   ravens_dir: data/demos_ravens/lerobot
   ravens_repo_id: local/ravens_demos
+  ravens_suite: conf/suite/ravens.yaml
   copy_suites:
     vima:
     - texture
@@ -498,6 +499,7 @@ captioner:
     place_nouns:
     - peg
     region_bounds: auto
+    palette: plain
     tokenizer: words
     max_new_tokens: 80
     frame_deltas: true

@@ -14,6 +14,7 @@ Commands:
     python -m pipelines.bench perception          # reports/bench/perception.json: pixel perceptors on vima L1
     python -m pipelines.bench codec               # reports/bench/codec.json: the tower through each demo codec
     python -m pipelines.bench rotation            # reports/bench/rotation.json: turns read from the demos' pixels
+    python -m pipelines.bench colours             # reports/bench/colours.json: plain colours read from the pixels
 
 ``sentence`` loads the bundled all-MiniLM-L6-v2 with each backend of
 :func:`pipelines.planning.retrieval.load_sentence_model` (``light``, ``sentence_transformers``) in a fresh
@@ -40,6 +41,13 @@ the sub-goal's boundaries with :func:`pipelines.models.demo_clips.estimate_rotat
 and dataset the share exact (to the 5 degrees the labels round to), within 10 degrees, and snapped to the
 angles the first dataset's sub-instructions say (:func:`~pipelines.models.demo_clips.snap_angle`: what a copy
 pointer with that vocabulary would write), with the worst misses. Needs the demos stages' outputs.
+
+``colours`` names the moved object and the base of every sub-goal of the demo datasets of ``--demos`` (the
+ravens demos by default) from the key frames the captioner reads around it (:func:`~pipelines.models.captioner.
+select_frames` of the model config's key frames, the transition :func:`~pipelines.models.demo_clips.
+subgoal_transitions` gives) with :func:`pipelines.models.demo_clips.slot_colours` over the sim's plain colours,
+against the labels' textures: per task the share right, none found, and the commonest confusions. Needs the demos
+stages' outputs (and ``conf/captioner``'s key-frame options).
 
 ``sim`` measures render frames/s per camera (RGB and segmentation), physics steps/s, and oracle
 episodes/s (and mean score) per task of every suite, all in one process pinned to one core
@@ -363,6 +371,55 @@ def bench_rotation(roots: tuple[str, ...] = ("data/demos/lerobot", "data/demos_h
     return out
 
 
+def bench_colours(roots: tuple[str, ...] = ("data/demos_ravens/lerobot",)) -> dict[str, Any]:
+    """How well :func:`~pipelines.models.demo_clips.slot_colours` names the plain colours of every sub-goal's moved
+    object (its ``objects`` [0]) and base ([1], where it has a plain colour) of the demos at ``roots``, from the
+    key-frame transition the captioner reads the sub-goal on."""
+    from collections import Counter, defaultdict
+
+    from pipelines.config import compose
+    from pipelines.models.captioner import select_frames
+    from pipelines.models.demo_clips import load_demo_episodes, slot_colours, subgoal_transitions
+    from pipelines.train_captioner import resolve_palette
+
+    cc = compose([]).captioner.model
+    kcfg, k = dict(cc.keyframes), int(cc.frames)
+    palette = resolve_palette("plain")
+    out: dict[str, Any] = {"roots": list(roots), "palette": sorted(palette), "frames": k, "datasets": {}}
+    for root in roots:
+        path = Path(root) if Path(root).is_absolute() else ROOT / root
+        if not path.exists():
+            raise FileNotFoundError(f"bench colours: {path} does not exist (run the demos stages first)")
+        hits: dict[str, dict[str, list[int]]] = defaultdict(lambda: {"moved": [], "base": []})
+        none: dict[str, Counter] = defaultdict(Counter)
+        wrong: dict[str, Counter] = defaultdict(Counter)
+        for ep in load_demo_episodes(path, "top", kcfg, keep="keyframes"):
+            frames = select_frames(ep.keyframes, k, pad=bool(cc.pad_frames))
+            ts = subgoal_transitions(frames, [int(s["end"]) - 1 for s in ep.sub_instructions])
+            by = {str(o.get("description")): o for o in ep.objects}
+            for sub, t in zip(ep.sub_instructions, ts, strict=True):
+                got = slot_colours(ep.frames[frames[t - 1]], ep.frames[frames[t]], palette)
+                descs = sub.get("objects") or []
+                for r, role in enumerate(("moved", "base")):
+                    o = by.get(str(descs[r])) if r < len(descs) else None
+                    want = None if o is None else str(o.get("texture"))
+                    if want not in palette:
+                        continue
+                    name = None if got is None else (got.moved, got.base)[r]
+                    for key in (ep.task, "all"):
+                        hits[key][role].append(int(name == want))
+                        if name is None:
+                            none[key][role] += 1
+                    if name is not None and name != want:
+                        wrong[ep.task][f"{role}: {want} -> {name}"] += 1
+        out["datasets"][root] = {
+            task: {role: {"n": len(v), "right": round(sum(v) / len(v), 4) if v else None,
+                          "none": none[task][role]} for role, v in roles.items()}
+                  | ({"confusions": dict(wrong[task].most_common(5))} if task in wrong else {})
+            for task, roles in sorted(hits.items())}
+    return out
+
+
 def bench_omp(rounds: int = 2, steps: int = 8) -> dict[str, Any]:
     """Training samples/s of the vision tower and GCMP per (OMP_WAIT_POLICY, threads), each in a fresh
     process (the policy is read when torch loads); medians over ``rounds`` interleaved rounds."""
@@ -498,14 +555,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pipelines.bench", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("what", choices=["sim", "planning", "data", "models", "eval", "omp", "sentence",
-                                           "perception", "codec", "rotation"])
+                                           "perception", "codec", "rotation", "colours"])
     ap.add_argument("--episodes", type=int, default=20, help="oracle episodes per task (sim)")
     ap.add_argument("--tasks", default="", help="comma list of tasks (sim; default all)")
     ap.add_argument("--suites", default="", help="comma list of suites (sim; default all)")
     ap.add_argument("--cores", default="", help="CPU ids to pin to, or 'all' (default: one core, 0; eval: all)")
     ap.add_argument("--agent", default="ramp", help="agent config (eval)")
     ap.add_argument("--settings", default="", help="comma list of raw | crf:pix_fmt (codec)")
-    ap.add_argument("--demos", default="", help="comma list of demo lerobot/ folders (rotation)")
+    ap.add_argument("--demos", default="", help="comma list of demo lerobot/ folders (rotation, colours)")
     ap.add_argument("--out", default="", help="JSON path (default reports/bench/<what>.json)")
     args = ap.parse_args(argv)
     if args.episodes < 1:
@@ -534,6 +591,9 @@ def main(argv: list[str] | None = None) -> int:
     elif args.what == "rotation":
         roots = tuple(x for x in args.demos.split(",") if x)
         result = {"benchmark": "rotation", **meta, **(bench_rotation(roots) if roots else bench_rotation())}
+    elif args.what == "colours":
+        roots = tuple(x for x in args.demos.split(",") if x)
+        result = {"benchmark": "colours", **meta, **(bench_colours(roots) if roots else bench_colours())}
     elif args.what == "sentence":
         result = {"benchmark": "sentence", **meta, **bench_sentence()}
     elif args.what == "omp":

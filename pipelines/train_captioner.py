@@ -24,6 +24,9 @@ the whole list, per-sub-instruction accuracy, count accuracy, token F1, BLEU-4, 
 samples. With slots also ``slot_naming`` (how often the tower's tags name each sub-goal's moved
 object and base right, in the slot that shows them: the tower's share of the error) and
 ``oracle_names`` (the same captions with the labels' names in the slots: the decoder's share).
+``test_ravens_constrained``: the ravens set again, its names constrained to the suite's colours
+(``captioner.ravens_suite``) as the MultiReAct agents caption, which reads the plain colours from the
+pixels (``captioner.model.palette``, :func:`pipelines.models.demo_clips.slot_colours`).
 Outputs: ``captioner.out_dir`` (models/captioner/: config.json, tokenizer/, model.safetensors,
 adapter/, metrics.json), the learning curve (``captioner.curve`` .csv/.json,
 ``captioner.figure``), the headline figures for DVC (``captioner.metrics``); checkpoints in
@@ -48,7 +51,8 @@ from __future__ import annotations
 import logging
 import time
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -122,6 +126,41 @@ def table_regions(world_cfg, camera: str = "top") -> tuple[list[str], list[float
     return names, [float(v[1]), float(v[2]), float(u[1]), float(u[2])]
 
 
+def resolve_palette(spec: Any) -> dict[str, list[int]]:
+    """``captioner.model.palette``: ``plain`` (the sim's plain textures, display name -> the RGB the renderer paints
+    them in flat), null / {} (off) or a mapping name -> RGB.
+
+    >>> resolve_palette("plain")["red"], resolve_palette(None), resolve_palette({"teal": [0, 128, 128]})
+    ([220, 40, 40], {}, {'teal': [0, 128, 128]})
+    """
+    from pipelines.sim.textures import TEXTURES
+
+    if spec is None or spec == {} or spec == "":
+        return {}
+    if spec == "plain":
+        return {t.display: [int(c) for c in t.colours[0]] for t in TEXTURES.values() if t.family == "plain"}
+    if isinstance(spec, Mapping):
+        return {str(k): list(v) for k, v in spec.items()}
+    raise ValueError(f"captioner.model.palette must be plain, null or a mapping name -> [r, g, b], got {spec!r}")
+
+
+def suite_colours(path: str | Path) -> list[str]:
+    """The plain colours a suite's objects can have (every split's ``colours`` in its conf/suite file), as
+    their display names: what ``names: constrained`` lets the MultiReAct tool say
+    (:class:`pipelines.agents.multireact_tools.LearnedCaptioner`).
+
+    >>> suite_colours(ROOT / "conf/suite/ravens.yaml")[:3]
+    ['blue', 'brown', 'cyan']
+    """
+    from pipelines.sim.textures import get_texture
+
+    raw = OmegaConf.to_container(OmegaConf.load(str(path)), resolve=True)
+    splits = raw.get("splits") if isinstance(raw, dict) else None
+    if not isinstance(splits, dict) or not splits:
+        raise ValueError(f"{path}: no splits with colours (expected splits: {{seen: {{colours: [...]}}, ...}})")
+    return sorted({get_texture(str(c)).display for sp in splits.values() for c in (sp or {}).get("colours") or ()})
+
+
 def model_config(cfg: DictConfig, episodes: Sequence = ()):
     """The :class:`~pipelines.models.captioner.CaptionerConfig` of ``cfg.captioner.model``; with the
     training ``episodes``, object tags (``captioner.tag_heads``) named from the tower's classes; with
@@ -140,6 +179,7 @@ def model_config(cfg: DictConfig, episodes: Sequence = ()):
     else:
         names, bounds = table_regions(world_config(cfg), str(cfg.captioner.camera) if rb == "auto" else "top")
         d["region_words"], d["region_bounds"] = names, (bounds if rb == "auto" else rb)
+    d["palette"] = resolve_palette(d.get("palette"))
     if episodes and d.get("git_source", "config") == "config" and d.get("vision_source") not in ("scratch", "git"):
         d["tags"] = object_tags(_abs(d["vision_source"]), list(cfg.captioner.get("tag_heads") or []), episodes)
     try:
@@ -166,10 +206,13 @@ class FrameStore:
         return (self.model.video_inputs(x) if self.model.caches_features else self.model.pixel_values(x))[0]
 
 
-def decode_set(model, store: FrameStore, name: str, episodes: list, batch_size: int) -> list:
+def decode_set(model, store: FrameStore, name: str, episodes: list, batch_size: int, names: dict | None = None
+               ) -> list:
     """Greedy outputs of every episode of one evaluation set: sub-instruction lists, or with a slot
     model :class:`~pipelines.models.captioner.SlotCaption` objects (render with ``.text()``; the rotations'
-    angles read from the episodes' key frames, ``.text(angles=False)`` keeps the decoder's)."""
+    angles read from the episodes' key frames, ``.text(angles=False)`` keeps the decoder's); ``names``: the names
+    allowed (:func:`~pipelines.models.captioner.name_masks`; plain colours read from the pixels, see
+    :meth:`~pipelines.models.captioner.Captioner.decode_slots`)."""
     import torch
 
     from pipelines.models.captioner import parse_caption, select_frames
@@ -185,7 +228,8 @@ def decode_set(model, store: FrameStore, name: str, episodes: list, batch_size: 
             part = ix[s:s + batch_size]
             pv = torch.stack([store.video(name, i, frames[i]) for i in part])
             raw = [[episodes[i].frames[f] for f in frames[i]] for i in part]   # the rotations' angles read from them
-            got = model.decode_slots(pv, frames=raw) if c.slots else [parse_caption(t) for t in model.generate(pv)]
+            got = (model.decode_slots(pv, names=names, frames=raw) if c.slots
+                   else [parse_caption(t) for t in model.generate(pv, names=names)])
             for i, t in zip(part, got, strict=True):
                 out[i] = t
     return out
@@ -247,15 +291,15 @@ def place_accuracy(preds: list[list[str]], refs: list[list[str]], places: list[s
 
 
 def evaluate_set(model, store: FrameStore, name: str, episodes: list, batch_size: int,
-                 samples: int = 0, known: dict | None = None) -> dict[str, Any]:
+                 samples: int = 0, known: dict | None = None, names: dict | None = None) -> dict[str, Any]:
     """Caption metrics of one set, overall and per task (+ a few samples). With a slot model and the
     tower's names of the sidecar classes (``known``), also the captions with the names taken from the
     labels instead of the tower's tags (``oracle_names``: what the decoder gets right when the tags are
-    perfect) and how often the tags name the right objects (``slot_naming``)."""
+    perfect) and how often the tags name the right objects (``slot_naming``); ``names``: see :func:`decode_set`."""
     from pipelines.models.captioner import caption_metrics, parse_caption, select_frames
     from pipelines.models.demo_clips import oracle_slot_names
 
-    outputs = decode_set(model, store, name, episodes, batch_size)
+    outputs = decode_set(model, store, name, episodes, batch_size, names)
     refs = [ep.texts for ep in episodes]
     extra: dict[str, Any] = {}
     if model.config.slots:
@@ -496,6 +540,13 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         if name == "train" or not eps:
             continue
         metrics[name] = evaluate_set(model, store, name, eps, int(cc.eval_batch_size), n_samples, known)
+    if sets.get("test_ravens") and cc.get("ravens_suite"):
+        # the MultiReAct tool's `names: constrained`: colours among the suite's; plain colours are then read from
+        # the pixels when the model has a palette (Captioner.pixel_palette)
+        names = {"texture": suite_colours(_abs(cc.ravens_suite))}
+        metrics["test_ravens_constrained"] = {
+            "names": names, **evaluate_set(model, store, "test_ravens", sets["test_ravens"], int(cc.eval_batch_size),
+                                           n_samples, known, names=names)}
     metrics["eval_seconds"] = round(time.perf_counter() - t1, 1)
     metrics["per_suite"] = {suite: {"set": key, "sub_instruction_accuracy": metrics[key]["sub_instruction_accuracy"],
                                     "object_accuracy": metrics[key]["object_accuracy"],
@@ -561,7 +612,9 @@ def code_modules() -> list:
 
 def headline(cfg: DictConfig, metrics: dict):
     """``captioner.sub_acc`` (per-sub-instruction accuracy) and ``captioner.exact_match`` (whole captions) on
-    held-out demos of the training tasks, ``captioner.ood_sub_acc`` on the L2 / L3 demos (their mean); per
+    held-out demos of the training tasks, ``captioner.ood_sub_acc`` on the L2 / L3 demos (their mean),
+    ``captioner.ravens_sub_acc`` on the held-out ravens demos and ``captioner.ravens_constrained_sub_acc`` on them with
+    the names constrained to the suite's colours (as the MultiReAct agents caption); per
     task, per level, BLEU and token F1: ``<out_dir>/metrics.json``."""
     import numpy as np
 
@@ -574,7 +627,9 @@ def headline(cfg: DictConfig, metrics: dict):
                     {"sub_acc": rnd(test.get("sub_instruction_accuracy")),
                      "exact_match": rnd(test.get("exact_match")),
                      "ood_sub_acc": rnd(float(np.mean(ood))) if ood else None,
-                     "ravens_sub_acc": rnd((metrics.get("test_ravens") or {}).get("sub_instruction_accuracy"))})
+                     "ravens_sub_acc": rnd((metrics.get("test_ravens") or {}).get("sub_instruction_accuracy")),
+                     "ravens_constrained_sub_acc": rnd((metrics.get("test_ravens_constrained") or {})
+                                                       .get("sub_instruction_accuracy"))})
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -92,8 +92,10 @@ def test_load_params_applies_overrides(tmp_path: Path):
         load_params(p, ["eval.episodez=3"])
     with pytest.raises(ValueError, match="already exists"):
         load_params(p, ["+eval.episodes=3"])
-    added = load_params(p, ["agent=multireact_cap", "+agent.captioner.names=constrained", "++eval.episodes=4"])
-    assert added.agent.captioner.names == "constrained" and added.eval.episodes == 4 and "+agent" not in added
+    added = load_params(p, ["agent=multireact_cap", "++agent.captioner.names=free", "+agent.captioner.note=x",
+                            "++eval.episodes=4"])
+    assert added.agent.captioner.names == "free" and added.agent.captioner.note == "x" and added.eval.episodes == 4
+    assert "+agent" not in added and "++agent" not in added
 
 
 def test_cli_reports_bad_override_with_exit_code_2():

@@ -13,7 +13,7 @@ actor:
   retrieval: ${retrieval}
   max_actions: 20
   timeout_s: 20.0
-captioner: {kind: learned, model: models/captioner}
+captioner: {kind: learned, model: models/captioner, names: constrained}   # the suite's colours, read from the pixels
 reward: {kind: learned, model: models/reward}
 demo:
   seed_offset: 60000              # the demonstration is seed - 60000 (below the test range) ...

@@ -10,7 +10,7 @@ actor:
   retrieval: ${retrieval}
   max_actions: 20
   timeout_s: 20.0
-captioner: {kind: learned, model: models/captioner}
+captioner: {kind: learned, model: models/captioner, names: constrained}   # the suite's colours, read from the pixels
 reward: {kind: none}                # no get_reward tool: the planner never retries
 demo:
   seed_offset: 60000              # the demonstration is seed - 60000 (below the test range) ...

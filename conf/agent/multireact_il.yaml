@@ -7,7 +7,7 @@ _target_: pipelines.agents.multireact.MultiReActAgent
 actor:
   kind: il
   model: models/actor
-captioner: {kind: learned, model: models/captioner}
+captioner: {kind: learned, model: models/captioner, names: constrained}   # the suite's colours, read from the pixels
 reward: {kind: learned, model: models/reward}
 demo:
   seed_offset: 60000

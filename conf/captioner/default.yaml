@@ -14,6 +14,8 @@ repo_id: ${demos.repo_id}               # LeRobot repo id stored in both dataset
 ravens_dir: data/demos_ravens/lerobot   # input: the ravens suite's demos (stage demos_ravens), trained on beside vima's
                                         # and evaluated apart (set test_ravens); skipped if absent (null = never)
 ravens_repo_id: local/ravens_demos      # LeRobot repo id stored in that dataset
+ravens_suite: conf/suite/ravens.yaml    # its colours: test_ravens is also decoded with the names constrained to them
+                                        # (test_ravens_constrained: how the MultiReAct agents caption); null = not
 copy_suites:                            # model.slots: per suite, the name parts the decoder copies from the tower's tags
   vima: [texture, shape]                # (pointer words); the rest it writes itself. The tower was pretrained on vima
   ravens: [texture]                     # scenes: it names ravens blocks' and bowls' colours right but has no class for
@@ -81,6 +83,13 @@ model:                                  # pipelines.models.captioner.CaptionerCo
                                         # there (auto: from the sim's top camera; or 4 image fractions; null = off).
                                         # Written by the decoder, vima's regions were right in ~5% of moves; read from
                                         # the slot by this rule, 82% of test_id's / 75% of training moves (2026-12-24)
+  palette: plain                        # slots: plain colour -> RGB (plain = the sim's plain textures, which the
+                                        # renderer paints flat); a video whose names are constrained to such colours
+                                        # (the ravens suite's) gets its objects' colours read from the pixels
+                                        # (demo_clips.slot_colours), not from the tower's tags, which name ravens'
+                                        # plain disks "red and green stripe" or "wooden". test_ravens, constrained:
+                                        # 46% per sub-instruction from the tags, 70% from the pixels (hanoi 11 -> 93%;
+                                        # the model of 7029839, 2026-12-25); null = off
   tokenizer: words                      # words (case-preserving word level, trained on the training captions) | path / hub id
   max_new_tokens: 80                    # generation limit
   frame_deltas: true                    # join each frame's tower features with their change since the previous frame

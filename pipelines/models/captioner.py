@@ -342,6 +342,8 @@ class CaptionerConfig:
     place_nouns: list[str] = field(default_factory=list)  # ("left", "middle", "right" + "peg"): copied, see PLACE_POINTER
     region_words: list[str] = field(default_factory=list)  # slots only: the 9 table regions, row-major (REGION_POINTER)
     region_bounds: list[float] = field(default_factory=list)  # (row 1/3, row 2/3, col 1/3, col 2/3) in image fractions
+    palette: dict[str, list[int]] = field(default_factory=dict)  # slots only: plain colour name -> the RGB the frames
+    # show it in; a video whose names are constrained to these colours gets them read from its pixels (slot_colours)
 
     def __post_init__(self) -> None:
         self.image_size = tuple(int(v) for v in self.image_size)  # type: ignore[assignment]
@@ -375,6 +377,10 @@ class CaptionerConfig:
                 raise ValueError("captioner.region_words need the 9 region names and region_bounds 4 image fractions "
                                  f"(row 1/3 < row 2/3, col 1/3 < col 2/3, each in (0, 1)), got {self.region_words} / "
                                  f"{self.region_bounds}")
+        self.palette = {str(k): [int(c) for c in v] for k, v in dict(self.palette).items()}
+        for k, v in self.palette.items():
+            if len(v) != 3 or not all(0 <= c <= 255 for c in v):
+                raise ValueError(f"captioner.palette[{k!r}] must be an RGB triple in 0..255, got {v}")
         bad = sorted(set(self.keyframes) - {"rest_threshold", "min_rest", "motion_threshold", "min_gap", "stride"})
         if bad:
             raise ValueError(f"captioner.keyframes: unknown options {bad}")
@@ -1131,6 +1137,26 @@ class SlotCaption:
         return " ".join(x for x in out if x)
 
 
+def pixel_palette(config: CaptionerConfig, names: NameSet | None) -> dict[str, list[int]]:
+    """The colours a slot's texture is read from the pixels by (:func:`~pipelines.models.demo_clips.slot_colours`):
+    ``names``' texture names when every one is a colour of the model's ``palette`` (a demonstration of
+    plain-coloured objects, as the ravens suite's), else none (free names, or a patterned texture among them: the
+    tower's tags name those).
+
+    >>> c = CaptionerConfig(palette={"red": [220, 40, 40], "blue": [40, 80, 220]})
+    >>> pixel_palette(c, {"texture": ["red"]}), pixel_palette(c, {"texture": ["red", "red swirl"]})
+    ({}, {})
+    >>> c.slots = True
+    >>> pixel_palette(c, {"texture": ["red"]}), pixel_palette(c, {"texture": ["red", "red swirl"]}), pixel_palette(c, None)
+    ({'red': [220, 40, 40]}, {}, {})
+    """
+    want = (names or {}).get("texture")
+    pal = config.palette
+    if not config.slots or not want or not pal or any(str(w) not in pal for w in want):
+        return {}
+    return {str(w): pal[str(w)] for w in want}
+
+
 class Captioner(nn.Module):
     """GIT over video frames (see the module docstring); ``self.git`` is the (peft-wrapped) GIT."""
 
@@ -1211,6 +1237,10 @@ class Captioner(nn.Module):
         vocab = self.tokenizer.get_vocab()
         pos = sorted(int(w) for w in vocab if w.isdigit() and 0 < int(w) <= 180 and int(w) % 5 == 0)
         return tuple(pos + ([-v for v in pos] if CLOCKWISE in vocab else []))
+
+    def pixel_palette(self, names: NameSet | None) -> dict[str, list[int]]:
+        """The colours a slot's texture is read from the pixels by (see :func:`pixel_palette`)."""
+        return pixel_palette(self.config, names)
 
     @property
     def regions(self) -> list[str]:
@@ -1418,8 +1448,11 @@ class Captioner(nn.Module):
         word points at, and the tower's name of every slot (``slots`` models only), among ``names``. With
         ``frames`` (per video its K key frames, (H, W, 3) uint8, as ``pixel_values`` holds them) each
         rotation sentence also gets the turn between the key frames of its transition
-        (:func:`~pipelines.models.demo_clips.estimate_rotation`, read only where a sentence needs it)."""
-        from pipelines.models.demo_clips import estimate_rotation
+        (:func:`~pipelines.models.demo_clips.estimate_rotation`, read only where a sentence needs it), and when
+        ``names`` allows plain colours of the model's palette only (:func:`pixel_palette`) every slot's colour is
+        read from its transition's pixels (:func:`~pipelines.models.demo_clips.slot_colours`; the tower's tag
+        where none is found)."""
+        from pipelines.models.demo_clips import estimate_rotation, slot_colours
 
         tok = self.tokenizer
         b, k = pixel_values.shape[:2]
@@ -1449,7 +1482,8 @@ class Captioner(nn.Module):
                 break
         self.train(was_training)
         tex, shp = self.config.tags["texture"], self.config.tags["shape"]
-        places, regions = self.places, self.regions
+        places, regions, angle_words = self.places, self.regions, self.angle_words   # once per call, not per caption
+        palette = self.pixel_palette(names) if frames is not None else {}
         out = []
         for i in range(b):
             words, slots = [], []
@@ -1461,7 +1495,14 @@ class Captioner(nn.Module):
             names = [(tex[int(a)], shp[int(c)], places[int(table["place"][i, j])] if places else "",
                       regions[int(table["region"][i, j])] if regions else "")
                      for j, (a, c) in enumerate(zip(table["texture"][i], table["shape"][i], strict=True))]
-            cap = SlotCaption(words, slots, names, angle_words=self.angle_words)
+            if palette:   # plain colours: read from the pixels of each transition (moved object, its base)
+                video = frames[i]
+                for f in range(1, min(len(video), len(names) // 2)):
+                    got = slot_colours(np.asarray(video[f - 1]), np.asarray(video[f]), palette)
+                    for r, colour in enumerate((got.moved, got.base) if got is not None else ()):
+                        if colour is not None:
+                            names[2 * f + r] = (colour, *names[2 * f + r][1:])
+            cap = SlotCaption(words, slots, names, angle_words=angle_words)
             if frames is not None:
                 video = frames[i]
                 cap.angles = [None] * len(video)

@@ -20,7 +20,8 @@ Examples built here:
   (see the function).
 
 And :func:`estimate_rotation`: how far the object that changed between two frames turned in place, read
-from the pixels (the captioner's rotation pointer, ``[ROT]``, copies it into "rotate the ... 120 degrees").
+from the pixels (the captioner replaces the number its decoder wrote before "degrees" in "rotate the ... 120
+degrees" by this turn: :meth:`pipelines.models.captioner.Captioner.decode_slots` with ``frames``).
 
 Example:
     >>> ep = DemoEpisode(index=0, task="t", level="L1", seed=1, length=30,
@@ -921,3 +922,84 @@ def snap_angle(degrees: int, allowed: Sequence[int]) -> int:
     if not allowed:
         return int(degrees)
     return int(min(allowed, key=lambda v: angle_distance(degrees, v)))
+
+
+# ------------------------------------------------------------------------------ colours read from the pixels
+# Which plain colour the object that moved between two top-camera frames has, and the colour of what it now
+# rests on, from the pixels alone. The renderer paints a plain texture flat: the frames show the catalogue's
+# RGB (measured on the ravens demos: every pick-and-place object within 3 of it per channel, median), so a
+# pixel is named by the nearest colour of a ``palette`` (name -> RGB) within ``tolerance`` (sum over R, G, B).
+#
+# Of the pixels that changed (by more than ``change_threshold``):
+# - the moved object's colour shows in both frames: before, where it stood; after, where it went. Score: the
+#   fewer of its changed pixels in the two frames, less ``ring_weight`` times its pixels in the unchanged ring
+#   around the change (a background the object uncovered - the peg stand under the bottom disk - continues
+#   outside the change; the object does not; half weight, as the rest of a pile of blocks of the object's colour
+#   lies beside the ones pushed). The table itself is in no palette of plain colours.
+# - its base's colour shows before, where the object went (the bowl it now covers), and after in that ring
+#   (the bowl's rim stays in view): score, the fewer of those two counts.
+# A name needs ``min_pixels`` pixels of score; else None (a rotation of a patterned object, a push of a rope
+# the size of a few pixels).
+
+
+@dataclass(frozen=True)
+class SlotColours:
+    """Plain colours read from two frames: of the object that moved and of what it now rests on (None: no
+    colour of the palette found), with the pixel scores behind them."""
+
+    moved: str | None
+    base: str | None
+    moved_pixels: int
+    base_pixels: int
+
+
+def slot_colours(before: np.ndarray, after: np.ndarray, palette: dict[str, Sequence[int]],
+                 tolerance: float = 60.0, change_threshold: float = 40.0, min_pixels: int = 5,
+                 ring: int = 3, ring_weight: float = 0.5) -> SlotColours | None:
+    """The palette colours of the object that changed between ``before`` and ``after`` (two (H, W, 3) uint8
+    frames of one camera) and of its base (see the comment above); None when no pixel changed or the palette
+    is empty.
+
+    >>> import numpy as np
+    >>> table = np.full((40, 60, 3), (198, 184, 159), np.uint8)
+    >>> before, after = table.copy(), table.copy()
+    >>> before[10:20, 30:50] = after[10:20, 30:50] = (240, 210, 40)       # a yellow bowl ...
+    >>> before[10:16, 5:11] = (220, 40, 40); after[12:18, 37:43] = (220, 40, 40)  # ... a red block put into it
+    >>> c = slot_colours(before, after, {"red": (220, 40, 40), "yellow": (240, 210, 40), "blue": (40, 80, 220)})
+    >>> c.moved, c.base
+    ('red', 'yellow')
+    """
+    from scipy import ndimage
+
+    if not palette:
+        return None
+    a, z = _check_frames(before, after)
+    changed = ndimage.binary_opening(np.abs(a - z).sum(-1) > change_threshold)
+    if not changed.any():
+        return None
+    around = ndimage.binary_dilation(changed, iterations=ring) & ~ndimage.binary_dilation(changed)
+    names = list(palette)
+    ref = np.asarray([palette[n] for n in names], dtype=np.float32)            # (P, 3)
+
+    def labels(img: np.ndarray) -> np.ndarray:     # palette index of every pixel, -1 where none is near
+        d = np.abs(img[..., None, :] - ref).sum(-1)                           # (H, W, P)
+        lab = d.argmin(-1)
+        return np.where(d.min(-1) < tolerance, lab, -1)
+
+    la, lz = labels(a), labels(z)
+    p = len(names)
+
+    def count(lab: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        return np.bincount(lab[mask & (lab >= 0)], minlength=p).astype(np.int64)
+
+    in_a, in_z = count(la, changed), count(lz, changed)
+    ring_a, ring_z = count(la, around), count(lz, around)
+    moved_score = np.minimum(in_a, in_z) - ring_weight * np.maximum(ring_a, ring_z)
+    m = int(np.argmax(moved_score))
+    moved = names[m] if moved_score[m] >= min_pixels else None
+    base_score = np.minimum(in_a, ring_z)
+    if moved is not None:
+        base_score[m] = -1
+    b = int(np.argmax(base_score))
+    base = names[b] if base_score[b] >= min_pixels else None
+    return SlotColours(moved, base, int(max(moved_score[m], 0)), int(max(base_score[b], 0)))

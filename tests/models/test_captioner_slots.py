@@ -420,6 +420,7 @@ def test_train_captioner_stage_with_slots_on_two_suites(tiny_demos, tmp_path):  
     assert back.config.place_words == ["left", "middle", "right"] and PLACE_POINTER in back.tokenizer.get_vocab()
     assert back.config.region_words and "[REG]" in back.tokenizer.get_vocab()   # region_bounds: auto (the default)
     assert len(back.pointer_ids) == 4                                           # [TEX] [SHP] [POS] [REG]
+    assert back.config.palette["red"] == [220, 40, 40] and "red swirl" not in back.config.palette  # palette: plain
 
 
 def test_copy_suites_name_the_parts_copied_per_suite():
@@ -593,3 +594,47 @@ def test_a_rotation_sentence_gets_the_angle_read_from_its_transitions_frames():
     assert out.text().endswith("90 degrees") and out.text(angles=False).endswith("30 degrees")
     assert m.caption(imgs)[0][0].endswith("90 degrees")                     # the tool path reads its frames too
     assert m.decode_slots(pv)[0].text().endswith("30 degrees")              # without frames: the decoder's angle
+
+
+def _put_video() -> torch.Tensor:
+    """(1, 3, 3, H, W) in [0, 1]: a red block beside a yellow bowl, still, then put into the bowl."""
+    frames = []
+    for inside in (False, False, True):
+        f = np.full((*IMAGE, 3), (198, 184, 159), np.uint8)
+        f[16:40, 70:100] = (240, 210, 40)                          # the bowl
+        r, c = (22, 79) if inside else (20, 20)
+        f[r:r + 10, c:c + 10] = (220, 40, 40)                      # the block
+        frames.append(f)
+    return torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2).float().div(255.0)[None]
+
+
+def test_plain_colours_are_read_from_the_pixels_when_the_names_are_the_palettes():
+    """With the names constrained to colours of the model's palette, both slots' colours come from the frames (the
+    tags know no "yellow"); free names or a patterned texture among the allowed keep the tower's tags."""
+    text = "1. put the [TEX] block in the [TEX] bowl"
+    palette = {"red": [220, 40, 40], "yellow": [240, 210, 40], "blue": [40, 80, 220]}
+    cfg = CaptionerConfig(frames=3, image_size=IMAGE, vision_source="scratch",
+                          vision={**TINY_VISION, "classes": CLASSES}, select_cells=4, pool=1, cell_dim=8,
+                          git=TINY_GIT, max_new_tokens=12, tags=TAGS, slots=True, palette=palette)
+    torch.manual_seed(0)
+    tok = build_word_tokenizer([text, "put in yellow"] + TAGS["texture"] + TAGS["shape"] + list(POINTER_WORDS))
+    m = Captioner(cfg, tok)
+    imgs = _put_video()
+    pv = m.pixel_values(imgs)
+    enc = m.encode_texts([text])
+    labels = torch.full_like(enc["input_ids"], -100)
+    ptr = torch.isin(enc["input_ids"], torch.tensor(m.pointer_ids))
+    labels[ptr] = torch.tensor([4, 5])                         # frame 2's moved slot, then its base
+    _overfit(m, {"pixel_values": pv, "pointer_labels": labels, **enc}, 60)
+    m.eval()
+    raw = [list((imgs[0].permute(0, 2, 3, 1) * 255).round().to(torch.uint8).numpy())]
+    colours = {"texture": ["red", "yellow", "blue"]}
+    out = m.decode_slots(pv, names=colours, frames=raw)[0]
+    assert out.slots[3] == 4 and out.slots[7] == 5, out
+    assert out.text() == "1. put the red block in the yellow bowl"
+    assert m.caption(imgs, names=colours)[0] == ["put the red block in the yellow bowl"]   # the tool path too
+    for names in (None, {"texture": ["red", "blue swirl"]}):   # free, or a patterned name allowed: the tags
+        assert "yellow" not in m.decode_slots(pv, names=names, frames=raw)[0].text()
+    assert "yellow" not in m.decode_slots(pv, names=colours)[0].text()                    # no frames: the tags
+    with pytest.raises(ValueError, match=r"palette\['red'\]"):
+        CaptionerConfig(palette={"red": [220, 40]})
