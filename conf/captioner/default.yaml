@@ -87,9 +87,9 @@ model:                                  # pipelines.models.captioner.CaptionerCo
                                         # renderer paints flat); a video whose names are constrained to such colours
                                         # (the ravens suite's) gets its objects' colours read from the pixels
                                         # (demo_clips.slot_colours), not from the tower's tags, which name ravens'
-                                        # plain disks "red and green stripe" or "wooden". test_ravens, constrained:
-                                        # 46% per sub-instruction from the tags, 70% from the pixels (hanoi 11 -> 93%;
-                                        # the model of 7029839, 2026-12-25); null = off
+                                        # plain disks "red and green stripe" or "wooden". test_ravens: 41.0% per
+                                        # sub-instruction free, 70.0% constrained with the pixels (hanoi 10.7 ->
+                                        # 92.9%; models/captioner/metrics.json, a8f35e8, 2026-12-25); null = off
   tokenizer: words                      # words (case-preserving word level, trained on the training captions) | path / hub id
   max_new_tokens: 80                    # generation limit
   frame_deltas: true                    # join each frame's tower features with their change since the previous frame
