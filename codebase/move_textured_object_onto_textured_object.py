@@ -8,7 +8,7 @@ def named_in_order(text, names):
     over one it contains: "dark red" before "red"); works whatever the sentence around them says."""
     text = " " + " ".join(text.lower().replace(".", " ").replace(",", " ").split()) + " "
     found = []
-    for name in sorted(set(names), key=len, reverse=True):
+    for name in sorted(set(names), key=lambda n: (-len(n), n)):
         key = " " + name.lower() + " "
         k = text.find(key)
         while k >= 0:

@@ -17,7 +17,7 @@ def main():
         if len(words) == 5 and words[0] == "This" and words[4].startswith("{"):
             nouns[words[3]] = words[4].strip("{}")
     meanings = [prompt_compare("demo_a" + str(k), "demo_b" + str(k)) for k in (1, 2, 3)]
-    meaning = max(set(meanings), key=lambda m: meanings.count(m))
+    meaning = max(meanings, key=meanings.count)  # a tie: the first demo pair's reading
     command = text.split("Put the ")[-1].rstrip(". ")
     words = command.split()
     if words[0] == "less":

@@ -20,7 +20,7 @@ def pick_by(meaning, candidates):
 
 def main():
     meanings = [prompt_compare("demo_a" + str(k), "demo_b" + str(k)) for k in (1, 2, 3)]
-    meaning = max(set(meanings), key=lambda m: meanings.count(m))
+    meaning = max(meanings, key=meanings.count)  # a tie: the first demo pair's reading
     command = get_prompt().split("Put the ")[-1]
     if command.startswith("less "):
         meaning = OPPOSITE[meaning]

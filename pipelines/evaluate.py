@@ -14,7 +14,9 @@ episode runs in a worker that is killed past ``eval.limits`` (wall clock -> ``ti
 seconds or resident memory -> ``budget_exceeded``); an exception or a dead worker is
 ``crashed``; an LLM endpoint that still fails after its retries is ``llm_error``, an
 infrastructure fault that success rates leave out and tables count apart. The rows are the same,
-in the same order, for any number of workers. Resume (``eval.resume``): rows are appended to
+in the same order, for any number of workers, and from run to run: the command re-runs itself under
+``PYTHONHASHSEED=0`` and its workers are spawned under it (a program that breaks a tie by the order
+of a set of strings acts the same every time). Resume (``eval.resume``): rows are appended to
 ``.rows-*.jsonl`` beside the outputs as episodes finish; rerunning the same config and code skips
 what is done and retries only ``llm_error`` episodes.
 
@@ -55,7 +57,7 @@ import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from pipelines.config import ROOT, ConfigError, episodes_of, stage_main, world_config
+from pipelines.config import ROOT, ConfigError, episodes_of, pin_hash_seed, stage_main, world_config
 from pipelines.evaluation import episode
 from pipelines.evaluation.episode import INFRA_OUTCOMES
 
@@ -277,6 +279,30 @@ def headline_names(suite_name: str) -> list[str]:
     return names
 
 
+#: where the rows and the headline go unless told otherwise (conf/eval/default.yaml)
+DEFAULT_OUT_ROOT, DEFAULT_HEADLINE = "reports/eval", "reports/metrics/eval"
+
+
+def headline_root(cfg: DictConfig) -> Path | None:
+    """The folder of the run's headline file; None for ``eval.headline=null``. A run whose rows were sent
+    elsewhere (``eval.out_root=/tmp/x``) keeps its headline with them (``/tmp/x/metrics``) unless
+    ``eval.headline`` is moved too: a partial rerun must not overwrite the figures DVC tracks for the
+    stage.
+
+    >>> from pipelines.config import compose
+    >>> str(headline_root(compose([]))), str(headline_root(compose(["eval.out_root=/tmp/x"])))
+    ('reports/metrics/eval', '/tmp/x/metrics')
+    >>> headline_root(compose(["eval.headline=null"])) is None
+    True
+    """
+    root = cfg.eval.get("headline")
+    if root in (None, "null"):
+        return None
+    if str(root) == DEFAULT_HEADLINE and str(cfg.eval.out_root).rstrip("/") != DEFAULT_OUT_ROOT:
+        return Path(cfg.eval.out_root) / "metrics"
+    return Path(root)
+
+
 def headline(cfg: DictConfig, metrics: dict):
     """The run's numbers for ``dvc exp show`` (``reports/metrics/eval/<suite>-<agent>.json``, key
     ``<suite>.<agent>``), as fractions: a level's figure is the mean over its tasks of the success rate
@@ -288,8 +314,8 @@ def headline(cfg: DictConfig, metrics: dict):
 
     suite_name, agent = metrics["suite"], metrics["agent"]
     suite = load_suite(suite_name)
-    root = cfg.eval.get("headline")
-    path = None if root in (None, "null") else Path(root) / f"{suite_name}-{agent}.json"
+    root = headline_root(cfg)
+    path = None if root is None else root / f"{suite_name}-{agent}.json"
     field = "mean_score" if suite.scoring == "partial_credit" else "success_rate"
     per_level = {}
     for level in suite.level_names():
@@ -458,6 +484,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``python -m pipelines.evaluate [overrides]``; with ``--multirun`` (``-m``) the overrides are a
     Hydra sweep run by the configured launcher (``hydra/launcher=joblib`` here, ``submitit_slurm``
     on a SLURM cluster), e.g. shards: ``-m eval.shard_count=4 eval.shard_index=0,1,2,3``."""
+    if argv is None:  # run as a program: the same hash seed as every stage (in-process callers keep theirs)
+        pin_hash_seed()
     args = list(sys.argv[1:] if argv is None else argv)
     if "--multirun" in args or "-m" in args:
         return multirun([a for a in args if a not in ("--multirun", "-m")])

@@ -52,7 +52,6 @@ import logging
 import time
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -142,23 +141,6 @@ def resolve_palette(spec: Any) -> dict[str, list[int]]:
     if isinstance(spec, Mapping):
         return {str(k): list(v) for k, v in spec.items()}
     raise ValueError(f"captioner.model.palette must be plain, null or a mapping name -> [r, g, b], got {spec!r}")
-
-
-def suite_colours(path: str | Path) -> list[str]:
-    """The plain colours a suite's objects can have (every split's ``colours`` in its conf/suite file), as
-    their display names: what ``names: constrained`` lets the MultiReAct tool say
-    (:class:`pipelines.agents.multireact_tools.LearnedCaptioner`).
-
-    >>> suite_colours(ROOT / "conf/suite/ravens.yaml")[:3]
-    ['blue', 'brown', 'cyan']
-    """
-    from pipelines.sim.textures import get_texture
-
-    raw = OmegaConf.to_container(OmegaConf.load(str(path)), resolve=True)
-    splits = raw.get("splits") if isinstance(raw, dict) else None
-    if not isinstance(splits, dict) or not splits:
-        raise ValueError(f"{path}: no splits with colours (expected splits: {{seen: {{colours: [...]}}, ...}})")
-    return sorted({get_texture(str(c)).display for sp in splits.values() for c in (sp or {}).get("colours") or ()})
 
 
 def model_config(cfg: DictConfig, episodes: Sequence = ()):
@@ -543,7 +525,10 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if sets.get("test_ravens") and cc.get("ravens_suite"):
         # the MultiReAct tool's `names: constrained`: colours among the suite's; plain colours are then read from
         # the pixels when the model has a palette (Captioner.pixel_palette)
-        names = {"texture": suite_colours(_abs(cc.ravens_suite))}
+        from pipelines.tasks.suite import suite_from_config
+
+        path = _abs(cc.ravens_suite)
+        names = {"texture": suite_from_config(OmegaConf.load(path), str(path)).texture_names()}
         metrics["test_ravens_constrained"] = {
             "names": names, **evaluate_set(model, store, "test_ravens", sets["test_ravens"], int(cc.eval_batch_size),
                                            n_samples, known, names=names)}

@@ -16,6 +16,7 @@ from pipelines.agents.oracle import OracleAgent
 from pipelines.config import ROOT, compose
 
 AGENT = "tests.test_workers.HostileAgent"
+_SEED_AT_IMPORT = os.environ.get("PYTHONHASHSEED")
 
 
 class HostileAgent:
@@ -48,6 +49,24 @@ class HostileAgent:
 
                 raise LLMError("POST http://127.0.0.1:9/v1/chat/completions: HTTP 500 after 3 retries", 500)
         return OracleAgent().run_episode(env, obs, info)
+
+
+#: words whose set order follows the interpreter's hash seed (the control below shows it does)
+WORDS = ("put the red block", "move the small disk", "push the pile", "align the rope", "pack the shape", "taller")
+
+
+class SetOrderAgent:
+    """The oracle, whose row says the order its interpreter iterates a set of strings in: the stand-in for a
+    program that breaks a tie by set order (``max(set(xs), key=xs.count)``, as two codebase programs did)."""
+
+    def __init__(self, name: str = "set_order"):
+        self.name = name
+
+    def run_episode(self, env, obs, info):
+        from dataclasses import replace
+
+        res = OracleAgent().run_episode(env, obs, info)
+        return replace(res, reason=" | ".join(set(WORDS)))
 
 
 def _cfg(tmp_path, mode, *extra, episodes=2, tasks="[rotate]"):
@@ -145,3 +164,39 @@ def test_report_leaves_llm_errors_out_of_rates_and_counts_them(tmp_path, report_
     assert entry["llm_errors"] == 1 and entry["episodes"] == 2 and entry["level_avg"] == {"L1": 100.0}
     assert "1 more lost to LLM endpoint failures" in (tmp_path / "t" / "vima_hostile.md").read_text()
     assert "| hostile | 100.0 | 2 | 1 |" in (tmp_path / "t" / "agents.md").read_text()
+
+
+@pytest.mark.parametrize("workers", [0, 1])
+def test_an_evaluation_run_as_a_program_acts_the_same_under_any_hash_seed(tmp_path, workers):
+    """``python -m pipelines.evaluate`` re-runs itself under PYTHONHASHSEED=0 and spawns its workers under it,
+    so two runs started under different hash seeds write the same rows; the headline of a run whose rows go
+    elsewhere (``eval.out_root``) goes with them, never over the stage's tracked file."""
+    env = {**os.environ, "PIPELINES_NO_PROGRESS": "1"}
+    control = {subprocess.run([sys.executable, "-c", f"print(' | '.join(set({WORDS!r})))"], env={**env,
+               "PYTHONHASHSEED": seed}, capture_output=True, text=True, check=True).stdout.strip() for seed in "12"}
+    assert len(control) == 2  # the seed does change the order outside the pipeline
+    reasons = []
+    for seed in ("1", "2"):
+        out = tmp_path / f"run{seed}"
+        r = subprocess.run([sys.executable, "-m", "pipelines.evaluate", f"eval.out_root={out}", "eval.episodes=1",
+                            "eval.tasks=[rotate]", "eval.levels=[L1]", "eval.keyframes=0", f"eval.workers={workers}",
+                            "agent._target_=tests.test_workers.SetOrderAgent", "agent.name=set_order"],
+                           cwd=ROOT, env={**env, "PYTHONHASHSEED": seed}, capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr[-3000:]
+        reasons.append(pd.read_parquet(out / "vima" / "set_order" / "episodes.parquet")["reason"].iloc[0])
+        assert json.loads((out / "metrics" / "vima-set_order.json").read_text()) == {"vima": {"set_order": {
+            "avg": 1.0, "L4": None}}}
+    assert reasons[0] == reasons[1] and set(reasons[0].split(" | ")) == set(WORDS)
+    assert not (ROOT / "reports" / "metrics" / "eval" / "vima-set_order.json").exists()
+
+
+def test_pool_workers_share_one_hash_seed_whoever_starts_them(tmp_path):
+    """Workers spawned from this (pytest) process, whatever its own seed, iterate sets in the pinned order."""
+    sel = ["eval.episodes=2", "eval.tasks=[rotate]", "eval.levels=[L1]", "eval.keyframes=0",
+           "agent._target_=tests.test_workers.SetOrderAgent", "agent.name=set_order", "eval.workers=1"]
+    rows = evaluate.run_episodes(compose(sel), evaluate.selection(compose(sel)))
+    pinned = subprocess.run([sys.executable, "-c", f"print(' | '.join(set({WORDS!r})))"],
+                            env={**os.environ, "PYTHONHASHSEED": "0"}, capture_output=True, text=True,
+                            check=True).stdout.strip()
+    assert rows["reason"].tolist() == [pinned, pinned]
+    assert os.environ.get("PYTHONHASHSEED") == _SEED_AT_IMPORT  # the parent's environment is left as it was

@@ -10,7 +10,7 @@ levels: all           # "all" or a list of level names
 shard: null           # name of this shard, or null to write the merged outputs directly
 merge: false          # true: only merge existing shards into episodes.parquet + metrics.json
 out_root: reports/eval
-headline: reports/metrics/eval  # <suite>-<agent>.json: success (ravens: score) per level, dvc.yaml's metrics; null: none
+headline: reports/metrics/eval  # <suite>-<agent>.json: success (ravens: score) per level, dvc.yaml's metrics; null: none; left so with out_root moved: <out_root>/metrics
 log_mcap: false       # write one MCAP rollout log per episode (datasets issue)
 segmentation: false   # render segmentation observations (agents that need them turn it on)
 render_assets: true   # render prompt images at reset

@@ -191,9 +191,8 @@ class LearnedCaptioner:
             return None
         from pipelines.planning.grounding import chunks, pickable_shapes, singular
         from pipelines.sim.shapes import SHAPES
-        from pipelines.sim.textures import get_texture
 
-        colours = sorted({get_texture(t).display for lv in env.suite.levels.values() for t in lv.textures})
+        colours = env.suite.texture_names()
         dragged = pickable_shapes()
         said = {singular(p) for kind, p in chunks(demonstration.instruction if demonstration else "")
                 if kind == "shape"} & dragged

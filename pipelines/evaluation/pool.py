@@ -37,6 +37,7 @@ import time
 import traceback
 from collections import deque
 from collections.abc import Callable, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing.connection import wait
 from typing import Any
@@ -117,11 +118,31 @@ def _worker_main(conn, cfg_container: dict) -> None:
         env.close()
 
 
+@contextmanager
+def pinned_hash_seed():
+    """``PYTHONHASHSEED`` pinned (:data:`pipelines.config.HASH_SEED`) while a worker is spawned, so its
+    interpreter iterates a set of strings in one order whoever started the pool (a test, a notebook, a
+    stage). A generated or codebase program that breaks a tie by set order (``max(set(xs), key=xs.count)``)
+    then acts the same in every run: without it one vima episode went success / failure between runs."""
+    from pipelines.config import HASH_SEED
+
+    old = os.environ.get("PYTHONHASHSEED")
+    os.environ["PYTHONHASHSEED"] = HASH_SEED
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop("PYTHONHASHSEED", None)
+        else:
+            os.environ["PYTHONHASHSEED"] = old
+
+
 class _Worker:
     def __init__(self, ctx, cfg_container: dict):
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_worker_main, args=(child, cfg_container), daemon=True)
-        self.proc.start()
+        with pinned_hash_seed():
+            self.proc.start()
         child.close()
         self.ready = False
         self.item: Item | None = None

@@ -827,10 +827,10 @@ class RotationEstimate:
     changed_pixels: int            # size of that blob
 
 
-def _check_frames(before: np.ndarray, after: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _check_frames(before: np.ndarray, after: np.ndarray, caller: str) -> tuple[np.ndarray, np.ndarray]:
     a, z = np.asarray(before), np.asarray(after)
     if a.shape != z.shape or a.ndim != 3 or a.shape[-1] != 3:
-        raise ValueError(f"estimate_rotation needs two (H, W, 3) frames of one size, got {a.shape} and {z.shape}")
+        raise ValueError(f"{caller} needs two (H, W, 3) frames of one size, got {a.shape} and {z.shape}")
     return a.astype(np.float32), z.astype(np.float32)
 
 
@@ -873,7 +873,7 @@ def estimate_rotation(before: np.ndarray, after: np.ndarray, candidates: Sequenc
         raise ValueError("estimate_rotation needs at least one candidate angle")
     if half < 4:
         raise ValueError(f"estimate_rotation: half (the window's half size in pixels) must be >= 4, got {half}")
-    a, z = _check_frames(before, after)
+    a, z = _check_frames(before, after, "estimate_rotation")
     changed = ndimage.binary_opening(np.abs(a - z).sum(-1) > change_threshold)
     blobs, n = ndimage.label(ndimage.binary_dilation(changed, iterations=2))
     if n == 0:
@@ -973,7 +973,7 @@ def slot_colours(before: np.ndarray, after: np.ndarray, palette: dict[str, Seque
 
     if not palette:
         return None
-    a, z = _check_frames(before, after)
+    a, z = _check_frames(before, after, "slot_colours")
     changed = ndimage.binary_opening(np.abs(a - z).sum(-1) > change_threshold)
     if not changed.any():
         return None

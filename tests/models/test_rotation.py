@@ -47,7 +47,7 @@ def test_a_turn_with_a_slide_and_the_demo_codec():
 def test_nothing_changed_is_none_and_bad_input_is_named():
     before, _ = _turned("letter_r", 0)
     assert estimate_rotation(before, before.copy()) is None
-    with pytest.raises(ValueError, match=r"two \(H, W, 3\) frames"):
+    with pytest.raises(ValueError, match=r"estimate_rotation needs two \(H, W, 3\) frames"):
         estimate_rotation(before, before[:64])
     with pytest.raises(ValueError, match="at least one candidate"):
         estimate_rotation(before, before, candidates=[])

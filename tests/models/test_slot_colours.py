@@ -8,7 +8,8 @@ import pytest
 from pipelines.models.demo_clips import slot_colours
 from pipelines.sim import ObjectInstance, World, WorldConfig
 from pipelines.sim.textures import TEXTURES
-from pipelines.train_captioner import resolve_palette, suite_colours
+from pipelines.tasks.suite import load_suite
+from pipelines.train_captioner import resolve_palette
 
 PALETTE = resolve_palette("plain")
 
@@ -57,14 +58,14 @@ def test_through_the_demo_codec_and_none_when_nothing_is_found():
     assert slot_colours(before, before.copy(), PALETTE) is None                  # nothing changed
     assert slot_colours(before, after, {}) is None                               # no palette
     assert slot_colours(before, after, {"pink": PALETTE["pink"]}).moved is None  # no such colour in view
-    with pytest.raises(ValueError, match=r"two \(H, W, 3\) frames"):
+    with pytest.raises(ValueError, match=r"slot_colours needs two \(H, W, 3\) frames"):
         slot_colours(before, after[:64], PALETTE)
 
 
 def test_the_palette_and_the_suite_colours():
     assert PALETTE["red"] == list(TEXTURES["red"].colours[0]) and "red swirl" not in PALETTE
-    assert set(suite_colours("conf/suite/ravens.yaml")) >= {"red", "blue", "orange", "white"}
+    colours = load_suite("ravens").texture_names()
+    assert set(colours) >= {"red", "blue", "orange", "white"} and set(colours) <= set(PALETTE)
+    assert not set(load_suite("vima").texture_names()) <= set(PALETTE)  # patterns: the pixels stay off
     with pytest.raises(ValueError, match="palette must be plain"):
         resolve_palette("pastel")
-    with pytest.raises(ValueError, match="no splits"):
-        suite_colours("conf/suite/vima.yaml")

@@ -235,3 +235,40 @@ def test_query_text_reads_the_text_prompt_alone(ramp_agents):
 
     with pytest.raises(ValueError, match="agent.query must be one of"):
         RampAgent(query="images")
+
+
+_TIE_SCRIPT = """
+import json, sys
+from types import SimpleNamespace
+from pipelines.planning.sandbox import run_program
+source = open(sys.argv[1]).read()
+objs = [SimpleNamespace(id=i, height=h, shape="letter T") for i, h in enumerate((0.02, 0.05, 0.03))]
+base = SimpleNamespace(id=9, height=0.0, shape="pan")
+readings = json.loads(sys.argv[2])
+api = {"prompt_compare": lambda a, b: readings[int(a[-1]) - 1], "get_prompt": lambda: "... Put the letter T into it.",
+       "get_prompt_object": lambda name: base, "prompt_object_info": lambda name: objs[0],
+       "select": lambda shape=None: objs, "brightness": lambda o: o.height, "pick_place": lambda o, b: None}
+out = run_program(source, api, action_names={"pick_place"})
+print(out.status.value, [a["args"][0] for a in out.actions])
+"""
+
+
+@pytest.mark.parametrize("readings, picked", [(["taller", "darker", "shorter"], "id=1"),   # a three-way tie
+                                              (["shorter", "taller", "taller"], "id=1"),   # the majority
+                                              (["shorter", "darker", "lighter"], "id=0")])
+def test_novel_adjective_reads_a_tie_as_the_first_demo_pair_in_every_run(tmp_path, readings, picked):
+    """When the demo pairs' readings disagree with no majority, the program takes the first pair's, under
+    any hash seed: ``max(set(readings), key=readings.count)`` let the set's order (the interpreter's hash
+    seed) choose, and one robomp2 episode went success / failure from run to run."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    path = ROOT / "novel_adjective_into_base.py"
+    outs = {subprocess.run([sys.executable, "-c", _TIE_SCRIPT, str(path), json.dumps(readings)], cwd=ROOT.parent,
+                           env={**os.environ, "PYTHONHASHSEED": seed}, capture_output=True, text=True,
+                           check=True).stdout.strip() for seed in ("0", "1", "2", "3", "4", "5")}
+    assert len(outs) == 1, outs
+    status, targets = next(iter(outs)).split(" ", 1)
+    assert status == "ok" and picked in targets, outs
