@@ -525,10 +525,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if sets.get("test_ravens") and cc.get("ravens_suite"):
         # the MultiReAct tool's `names: constrained`: colours among the suite's; plain colours are then read from
         # the pixels when the model has a palette (Captioner.pixel_palette)
+        from pipelines.models.captioner import suite_texture_names
         from pipelines.tasks.suite import suite_from_config
 
         path = _abs(cc.ravens_suite)
-        names = {"texture": suite_from_config(OmegaConf.load(path), str(path)).texture_names()}
+        names = {"texture": suite_texture_names(suite_from_config(OmegaConf.load(path), str(path)))}
         metrics["test_ravens_constrained"] = {
             "names": names, **evaluate_set(model, store, "test_ravens", sets["test_ravens"], int(cc.eval_batch_size),
                                            n_samples, known, names=names)}

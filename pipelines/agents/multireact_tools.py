@@ -189,10 +189,11 @@ class LearnedCaptioner:
         instruction packs the letter E)."""
         if self.names == "free":
             return None
+        from pipelines.models.captioner import suite_texture_names
         from pipelines.planning.grounding import chunks, pickable_shapes, singular
         from pipelines.sim.shapes import SHAPES
 
-        colours = env.suite.texture_names()
+        colours = suite_texture_names(env.suite)
         dragged = pickable_shapes()
         said = {singular(p) for kind, p in chunks(demonstration.instruction if demonstration else "")
                 if kind == "shape"} & dragged

@@ -1137,6 +1137,20 @@ class SlotCaption:
         return " ".join(x for x in out if x)
 
 
+def suite_texture_names(suite: Any) -> list[str]:
+    """The display names of every texture a suite's levels use (a :class:`pipelines.tasks.suite.Suite`),
+    sorted: ravens' plain colours. What the MultiReAct captioner tool's ``names: constrained`` allows and what
+    stage ``train_captioner`` evaluates ``test_ravens_constrained`` with (one definition for both).
+
+    >>> from pipelines.tasks.suite import load_suite
+    >>> suite_texture_names(load_suite("ravens"))[:3]
+    ['blue', 'brown', 'cyan']
+    """
+    from pipelines.sim.textures import get_texture
+
+    return sorted({get_texture(t).display for lv in suite.levels.values() for t in lv.textures})
+
+
 def pixel_palette(config: CaptionerConfig, names: NameSet | None) -> dict[str, list[int]]:
     """The colours a slot's texture is read from the pixels by (:func:`~pipelines.models.demo_clips.slot_colours`):
     ``names``' texture names when every one is a colour of the model's ``palette`` (a demonstration of

@@ -70,18 +70,6 @@ class Suite:
         """Every (task, level) pair of the suite, task-major in registration order."""
         return [(t, lv) for t in task_names(self.name) for lv in self.levels_of(t)]
 
-    def texture_names(self) -> list[str]:
-        """The display names of every texture the suite's levels use, sorted: ravens' plain colours, what
-        the MultiReAct captioner tool's ``names: constrained`` allows and what stage ``train_captioner``
-        evaluates ``test_ravens_constrained`` with (one definition for both).
-
-        >>> load_suite("ravens").texture_names()[:3]
-        ['blue', 'brown', 'cyan']
-        """
-        from pipelines.sim.textures import get_texture
-
-        return sorted({get_texture(t).display for lv in self.levels.values() for t in lv.textures})
-
     @property
     def task_order(self) -> list[str]:
         """The suite's declared task order (its benchmark numbering)."""

@@ -5,6 +5,7 @@ must not win), through the demos' h264 codec too; nothing changed or no palette 
 import numpy as np
 import pytest
 
+from pipelines.models.captioner import suite_texture_names
 from pipelines.models.demo_clips import slot_colours
 from pipelines.sim import ObjectInstance, World, WorldConfig
 from pipelines.sim.textures import TEXTURES
@@ -64,8 +65,8 @@ def test_through_the_demo_codec_and_none_when_nothing_is_found():
 
 def test_the_palette_and_the_suite_colours():
     assert PALETTE["red"] == list(TEXTURES["red"].colours[0]) and "red swirl" not in PALETTE
-    colours = load_suite("ravens").texture_names()
+    colours = suite_texture_names(load_suite("ravens"))
     assert set(colours) >= {"red", "blue", "orange", "white"} and set(colours) <= set(PALETTE)
-    assert not set(load_suite("vima").texture_names()) <= set(PALETTE)  # patterns: the pixels stay off
+    assert not set(suite_texture_names(load_suite("vima"))) <= set(PALETTE)  # patterns: the pixels stay off
     with pytest.raises(ValueError, match="palette must be plain"):
         resolve_palette("pastel")
