@@ -21,10 +21,11 @@ Commands:
 process each: seconds to import and load, to encode the first text, ms per text (a 16-token instruction and a
 256-token document), whether torch got imported, and the largest difference between the two backends' vectors.
 
-``perception`` renders ``--episodes`` seeds (from the evaluation seeds) of eight vima tasks at L1 and
-scores the pixel perceptors against the simulator's objects: the vision tower's objects
-(:func:`pipelines.perception.tower_objects.tower_objects`, what ``gcmp``'s ``describe`` says) on the table
-and the prompt images (found at IoU >= 0.5, named exactly as the prompt names them, spurious), and how often
+``perception`` renders ``--episodes`` seeds (from the evaluation seeds) of eight vima tasks (or ``--tasks``) at
+L1 (a task's first level) and scores the pixel perceptors against the simulator's objects: the vision tower's
+objects (:func:`pipelines.perception.tower_objects.tower_objects`, what ``gcmp``'s ``describe`` says) on the table
+and the prompt images (found at IoU >= 0.5, named exactly as the prompt names them, spurious; ``by_shape``
+per image kind and shape), and how often
 ``locate(description)`` on the table image hits the described object (IoU >= 0.5) for ``gcmp`` (its
 answer checked by the tower, the default), ``gcmp_decoder`` (``verify: none``: the decoder alone) and
 ``classical``. Needs ``models/gcmp``.
@@ -501,22 +502,32 @@ PERCEPTION_TASKS = ("visual_manipulation", "rotate", "rearrange", "scene_underst
 
 def bench_perception(episodes: int, tasks: list[str] | None = None) -> dict[str, Any]:
     """Pixel perceptors against the simulator's objects on vima L1 (see the module docstring)."""
+    from collections import defaultdict
+
     import gymnasium as gym
     import numpy as np
 
     import pipelines.tasks  # noqa: F401  (registers the environments)
     from pipelines.perception import make_perceptor
+    from pipelines.perception.ground_truth import parse_query
     from pipelines.perception.tower_objects import box_iou
     from pipelines.planning.api import ProgramAPI
 
     gt, gcmp, classical = (make_perceptor(n) for n in ("ground_truth", "gcmp", "classical"))
     decoder = make_perceptor("gcmp", verify="none")  # the GCMP decoder's answer, unchecked by the tower
     tower = {"objects": 0, "found": 0, "named": 0, "spurious": 0, "images": 0}
+    # per image kind (the table, a prompt image) and shape: objects, found, named (where the naming fails)
+    by_shape: dict[str, dict[str, list[int]]] = {"table": defaultdict(lambda: [0, 0, 0]),
+                                                 "prompt": defaultdict(lambda: [0, 0, 0])}
     hits = {"gcmp": [0, 0], "gcmp_decoder": [0, 0], "classical": [0, 0]}
     t0 = time.perf_counter()
+    from pipelines.tasks.suite import load_suite
+
+    vima = load_suite("vima")
     for task in tasks or PERCEPTION_TASKS:
+        level = vima.levels_of(task)[0]   # L1, or the one level of an L4-only task (sweep_without_touching)
         for seed in range(100000, 100000 + episodes):
-            env = gym.make(f"vima/{task}-v0", level="L1")
+            env = gym.make(f"vima/{task}-v0", level=level)
             try:
                 obs, info = env.reset(seed=seed)
                 api = ProgramAPI(env, gt, obs, info)
@@ -524,16 +535,22 @@ def bench_perception(episodes: int, tasks: list[str] | None = None) -> dict[str,
                 truth = [(o.name, o.box) for o in api.all_objects()]
                 seen = [api._asset_seen(k) for k in info["prompt_assets"]]  # (kind, objects, asset)
                 images = [(table, truth)] + [(a["rgb_top"], [(s.label, s.box) for s in objs]) for _, objs, a in seen]
-                for img, objs in images:
+                for n_img, (img, objs) in enumerate(images):
                     dets = gcmp.describe(img)
+                    kind = by_shape["table" if n_img == 0 else "prompt"]
                     tower["images"] += 1
                     tower["objects"] += len(objs)
                     iou = box_iou(np.array([b for _, b in objs]).reshape(-1, 4),
                                   np.array([d.box for d in dets]).reshape(-1, 4))
                     for i, (name, _) in enumerate(objs):
+                        shape = (parse_query(name).shapes or ("?",))[0]
+                        kind[shape][0] += 1
                         if iou.shape[1] and iou[i].max() >= 0.5:
+                            named = dets[int(iou[i].argmax())].label.lower() == name.lower()
                             tower["found"] += 1
-                            tower["named"] += dets[int(iou[i].argmax())].label.lower() == name.lower()
+                            tower["named"] += named
+                            kind[shape][1] += 1
+                            kind[shape][2] += named
                     tower["spurious"] += int((iou.max(0) < 0.5).sum()) if iou.shape[0] else len(dets)
                 for name, b in truth:
                     for key, p in (("gcmp", gcmp), ("gcmp_decoder", decoder), ("classical", classical)):
@@ -545,7 +562,11 @@ def bench_perception(episodes: int, tasks: list[str] | None = None) -> dict[str,
     n = max(1, tower["objects"])
     return {"episodes_per_task": episodes, "tasks": list(tasks or PERCEPTION_TASKS),
             "tower_objects": {**tower, "found_rate": round(tower["found"] / n, 4),
-                              "named_rate": round(tower["named"] / n, 4)},
+                              "named_rate": round(tower["named"] / n, 4),
+                              "by_shape": {k: {sh: {"objects": o, "found": f, "named": m,
+                                                    "named_rate": round(m / max(1, o), 4)}
+                                               for sh, (o, f, m) in sorted(v.items())}
+                                           for k, v in by_shape.items()}},
             "locate_by_name_hit_rate": {k: {"hits": int(h), "queries": q, "rate": round(h / max(1, q), 4)}
                                         for k, (h, q) in hits.items()},
             "seconds": round(time.perf_counter() - t0, 1)}
