@@ -500,8 +500,10 @@ PERCEPTION_TASKS = ("visual_manipulation", "rotate", "rearrange", "scene_underst
                     "follow_order", "same_shape", "manipulate_old_neighbor")
 
 
-def bench_perception(episodes: int, tasks: list[str] | None = None) -> dict[str, Any]:
-    """Pixel perceptors against the simulator's objects on vima L1 (see the module docstring)."""
+def bench_perception(episodes: int, tasks: list[str] | None = None, vision: str | None = None) -> dict[str, Any]:
+    """Pixel perceptors against the simulator's objects on vima L1 (see the module docstring); ``vision``: the
+    tower objects (``describe``) from this vision tower's folder instead of GCMP's own (a retrained tower
+    measured before GCMP is trained on it; ``locate`` stays GCMP's)."""
     from collections import defaultdict
 
     import gymnasium as gym
@@ -515,6 +517,12 @@ def bench_perception(episodes: int, tasks: list[str] | None = None) -> dict[str,
 
     gt, gcmp, classical = (make_perceptor(n) for n in ("ground_truth", "gcmp", "classical"))
     decoder = make_perceptor("gcmp", verify="none")  # the GCMP decoder's answer, unchecked by the tower
+    namer = gcmp
+    if vision:  # another tower names the objects: a perceptor of its own whose model's tower is replaced
+        from pipelines.models.vision import VisionEncoder
+
+        namer = make_perceptor("gcmp")
+        namer.model.vision = VisionEncoder.from_pretrained(vision).eval()
     tower = {"objects": 0, "found": 0, "named": 0, "spurious": 0, "images": 0}
     # per image kind (the table, a prompt image) and shape: objects, found, named (where the naming fails)
     by_shape: dict[str, dict[str, list[int]]] = {"table": defaultdict(lambda: [0, 0, 0]),
@@ -536,7 +544,7 @@ def bench_perception(episodes: int, tasks: list[str] | None = None) -> dict[str,
                 seen = [api._asset_seen(k) for k in info["prompt_assets"]]  # (kind, objects, asset)
                 images = [(table, truth)] + [(a["rgb_top"], [(s.label, s.box) for s in objs]) for _, objs, a in seen]
                 for n_img, (img, objs) in enumerate(images):
-                    dets = gcmp.describe(img)
+                    dets = namer.describe(img)
                     kind = by_shape["table" if n_img == 0 else "prompt"]
                     tower["images"] += 1
                     tower["objects"] += len(objs)
@@ -560,7 +568,7 @@ def bench_perception(episodes: int, tasks: list[str] | None = None) -> dict[str,
             finally:
                 env.close()
     n = max(1, tower["objects"])
-    return {"episodes_per_task": episodes, "tasks": list(tasks or PERCEPTION_TASKS),
+    return {"episodes_per_task": episodes, "tasks": list(tasks or PERCEPTION_TASKS), "vision": vision or "gcmp's own",
             "tower_objects": {**tower, "found_rate": round(tower["found"] / n, 4),
                               "named_rate": round(tower["named"] / n, 4),
                               "by_shape": {k: {sh: {"objects": o, "found": f, "named": m,
@@ -578,7 +586,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("what", choices=["sim", "planning", "data", "models", "eval", "omp", "sentence",
                                            "perception", "codec", "rotation", "colours"])
     ap.add_argument("--episodes", type=int, default=20, help="oracle episodes per task (sim)")
-    ap.add_argument("--tasks", default="", help="comma list of tasks (sim; default all)")
+    ap.add_argument("--tasks", default="", help="comma list of tasks (sim, perception; default all / eight)")
+    ap.add_argument("--vision", default="", help="perception: name the objects with this vision tower folder")
     ap.add_argument("--suites", default="", help="comma list of suites (sim; default all)")
     ap.add_argument("--cores", default="", help="CPU ids to pin to, or 'all' (default: one core, 0; eval: all)")
     ap.add_argument("--agent", default="ramp", help="agent config (eval)")
@@ -604,7 +613,8 @@ def main(argv: list[str] | None = None) -> int:
         result = {"benchmark": "planning", **meta, **bench_planning()}
     elif args.what == "perception":
         result = {"benchmark": "perception", **meta,
-                  **bench_perception(args.episodes, tasks=[t for t in args.tasks.split(",") if t] or None)}
+                  **bench_perception(args.episodes, tasks=[t for t in args.tasks.split(",") if t] or None,
+                                     vision=args.vision or None)}
     elif args.what == "codec":
         sel = tuple(x for x in args.settings.split(",") if x)
         result = {"benchmark": "codec", **meta, **(bench_codec(args.episodes * 15, sel) if sel

@@ -53,7 +53,10 @@ class Part:
     """One block of scenes: ``scenes`` seeds from ``seed_start`` at ``level``, stored in ``split``;
     ``mix_pools``: objects take any of the level's textures whatever their role (the vision tower's
     ``pretrain`` scenes); ``nest``: the chance a dragged object rests in or on another one
-    (:func:`pipelines.datasets.scenes.nest_objects`)."""
+    (:func:`pipelines.datasets.scenes.nest_objects`); ``tasks``: each scene is the initial table of an
+    episode of one of the level's tasks (seed k: task k mod n, in the suite's order), so the tower also
+    sees the objects only tasks place (small blocks, lines, three-sided rectangles: the sweeps) as the
+    tasks place them (``pretrain`` only; ``mix_pools`` and ``nest`` do not apply)."""
 
     name: str
     split: str
@@ -62,6 +65,7 @@ class Part:
     seed_start: int
     mix_pools: bool = False
     nest: float = 0.0
+    tasks: bool = False
 
     @property
     def seeds(self) -> range:
@@ -103,10 +107,17 @@ def parts(cfg: DictConfig) -> list[Part]:
         if p["seed_start"] + p["scenes"] > MAX_DATASET_SEED:
             raise ValueError(f"{where}: seeds {p['seed_start']}..{p['seed_start'] + p['scenes'] - 1} reach "
                              f"{MAX_DATASET_SEED}, where evaluation seeds start")
-        unknown = set(p) - {"split", "level", "scenes", "seed_start", "mix_pools", "nest"}
+        unknown = set(p) - {"split", "level", "scenes", "seed_start", "mix_pools", "nest", "tasks"}
         if unknown:
             raise ValueError(f"{where}: unknown keys {sorted(unknown)}; valid: split, level, scenes, seed_start, "
-                             f"mix_pools, nest")
+                             f"mix_pools, nest, tasks")
+        if not isinstance(p.get("tasks", False), bool):
+            raise ValueError(f"{where}.tasks must be true or false, got {p['tasks']!r}")
+        if p.get("tasks") and p["split"] != "pretrain":
+            raise ValueError(f"{where}.tasks: only the vision tower's pretrain scenes come from task episodes "
+                             f"(split {p['split']!r}): refexp's expressions assume the sampler's scenes")
+        if p.get("tasks") and (p.get("mix_pools") or p.get("nest")):
+            raise ValueError(f"{where}: tasks scenes are the tasks' own tables; mix_pools and nest do not apply")
         if not isinstance(p.get("mix_pools", False), bool):
             raise ValueError(f"{where}.mix_pools must be true or false, got {p['mix_pools']!r}")
         nest = p.get("nest", 0.0)
@@ -117,7 +128,7 @@ def parts(cfg: DictConfig) -> list[Part]:
                              f"{p['split']!r}): refexp's expressions assume objects lying apart")
         if p["scenes"]:  # a part of 0 scenes is switched off
             out.append(Part(name, p["split"], p["level"], p["scenes"], p["seed_start"],
-                            bool(p.get("mix_pools", False)), float(nest)))
+                            bool(p.get("mix_pools", False)), float(nest), bool(p.get("tasks", False))))
     if not out:
         raise ValueError("scenes.parts: every part has 0 scenes")
     for a in out:
@@ -126,6 +137,25 @@ def parts(cfg: DictConfig) -> list[Part]:
                 raise ValueError(f"scenes.parts.{a.name} and scenes.parts.{b.name} share seeds of level "
                                  f"{a.level}: the same scenes would be in both")
     return sorted(out, key=lambda p: (SPLITS.index(p.split), list(raw).index(p.name)))
+
+
+def task_table(suite, level, seed: int, wcfg) -> list:
+    """The objects (with poses) of the initial table of an episode of one of ``level``'s tasks: task
+    ``seed`` mod n in the suite's order, sampled at ``seed`` (a ``tasks`` part's scene).
+
+    >>> from pipelines.sim import WorldConfig
+    >>> from pipelines.tasks.suite import load_suite
+    >>> vima = load_suite("vima")
+    >>> shapes = {o.shape for k in range(40) for o in task_table(vima, vima.level("L1"), k, WorldConfig())}
+    >>> shapes >= {"line", "small_block", "three_sided_rectangle"}
+    True
+    """
+    from pipelines.tasks.base import get_task
+
+    names = [t for t in suite.task_order if t in level.tasks]
+    if not names:
+        raise ValueError(f"scenes: level {level.name} has no tasks to take tables from")
+    return list(get_task(suite.name, names[seed % len(names)], wcfg).sample(level, int(seed)).objects)
 
 
 def sampler(cfg: DictConfig):
@@ -200,7 +230,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             for part in (p for p in plan if p.split == split):
                 level = suite.level(part.level)
                 for seed in part.seeds:
-                    objs = smp.sample(level, seed, wcfg, mix_pools=part.mix_pools, nest=part.nest)
+                    objs = (task_table(suite, level, seed, wcfg) if part.tasks else
+                            smp.sample(level, seed, wcfg, mix_pools=part.mix_pools, nest=part.nest))
                     rec = render_scene(objs, wcfg, settle=bool(sc.settle))
                     rows.append({"scene_id": f"{split}-{part.level}-{seed:05d}", "split": split,
                                  "level": part.level, "distribution": "id" if part.level in ids else "ood",

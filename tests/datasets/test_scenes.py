@@ -198,6 +198,34 @@ def test_pretrain_part_is_stored_apart_and_refexp_skips_it(tmp_path):
     assert "pretrain" not in m["splits"] and "train" in m["splits"]
 
 
+def test_a_tasks_part_stores_the_tasks_own_tables_with_their_ground_truth(tmp_path):
+    """``tasks: true`` (pretrain only): each scene is an episode's initial table, task seed mod n, so the
+    shapes only tasks place (a sweep's small blocks, line and three-sided rectangle) reach the tower, each
+    object labelled and segmented like the sampler's."""
+    from pipelines.tasks.base import get_task
+
+    vima = load_suite("vima")
+    l1 = vima.level("L1")
+    names = [t for t in vima.task_order if t in l1.tasks]
+    k = names.index("sweep_without_exceeding")
+    start = 10000 + (k - 10000) % len(names)          # the first seed that picks the sweep
+    parts = {**PARTS, "tasks": {"split": "pretrain", "level": "L1", "scenes": 2, "seed_start": start,
+                                "tasks": True}}
+    cfg = tiny_cfg(tmp_path, parts)
+    scenes.run(cfg)
+    rows = list(SceneStore(tmp_path / "scenes").rows("pretrain"))
+    assert [r["seed"] for r in rows] == [start, start + 1]
+    sweep = get_task("vima", "sweep_without_exceeding").sample(l1, start)
+    first = rows[0]
+    assert sorted(o["shape"] for o in first["objects"]) == sorted(o.shape for o in sweep.objects)
+    assert {"small_block", "line", "three_sided_rectangle"} <= {o["shape"] for o in first["objects"]}
+    seg = decode_segmentation(first["top_seg"])
+    for o in first["objects"]:
+        assert o["pixels_top"] == int((seg == o["index"]).sum()) > 0, o   # labels and segmentation agree
+    nxt = get_task("vima", names[(k + 1) % len(names)]).sample(l1, start + 1)
+    assert sorted(o["shape"] for o in rows[1]["objects"]) == sorted(o.shape for o in nxt.objects)
+
+
 @pytest.mark.parametrize("change,match", [
     ({"train": {"mix_pools": "yes"}}, r"scenes.parts.train.mix_pools must be true or false"),
     ({"train": {"pools": "mixed"}}, r"scenes.parts.train: unknown keys \['pools'\]"),
@@ -210,6 +238,9 @@ def test_pretrain_part_is_stored_apart_and_refexp_skips_it(tmp_path):
     ({"train": {"scenes": -1}}, r"scenes.parts.train.scenes must be a non-negative integer"),
     ({"train": {"split": "pretrain", "nest": 2}}, r"scenes.parts.train.nest must be a number in \[0, 1\]"),
     ({"train": {"nest": 0.3}}, r"scenes.parts.train.nest: only the vision tower's pretrain scenes"),
+    ({"train": {"tasks": 1}}, r"scenes.parts.train.tasks must be true or false"),
+    ({"train": {"tasks": True}}, r"scenes.parts.train.tasks: only the vision tower's pretrain scenes"),
+    ({"train": {"split": "pretrain", "tasks": True, "mix_pools": True}}, r"mix_pools and nest do not apply"),
 ])
 def test_bad_parts_fail_naming_the_field(tmp_path, change, match):
     parts = {k: {**v, **change.get(k, {})} for k, v in PARTS.items()}
