@@ -24,6 +24,10 @@ parts:
   # the vision tower's extra scenes (no expressions): textures from both of L1's pools whatever the role,
   # so the tower learns textures, not "which pool goes with which role" (L2 swaps the pools)
   pretrain: {split: pretrain, level: L1, scenes: 3000, seed_start: 10000, mix_pools: true}
+  # tasks: true takes a pretrain part's scenes from the L1 tasks' own tables (the sweeps' small blocks, lines and
+  # three-sided rectangles, which the sampler never draws). Measured (README, the vision tower row): shape 93.3,
+  # texture 99.3 on test L1 with this part added; off until the whole DAG is rerun on it:
+  # pretrain_tasks: {split: pretrain, level: L1, scenes: 3000, seed_start: 13000, tasks: true}
   val:     {split: val, level: L1, scenes: 60, seed_start: 20000}
   test_id: {split: test, level: L1, scenes: 120, seed_start: 40000}
   test_l2: {split: test, level: L2, scenes: 60, seed_start: 60000}
