@@ -197,6 +197,12 @@ scenes:
       scenes: 3000
       seed_start: 10000
       mix_pools: true
+    pretrain_tasks:
+      split: pretrain
+      level: L1
+      scenes: 3000
+      seed_start: 13000
+      tasks: true
     val:
       split: val
       level: L1

@@ -57,7 +57,7 @@ import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from pipelines.config import ROOT, ConfigError, episodes_of, pin_hash_seed, stage_main, world_config
+from pipelines.config import ROOT, ConfigError, episodes_of, pin_hash_seed, repo_path, stage_main, world_config
 from pipelines.evaluation import episode
 from pipelines.evaluation.episode import INFRA_OUTCOMES
 
@@ -294,11 +294,16 @@ def headline_root(cfg: DictConfig) -> Path | None:
     ('reports/metrics/eval', '/tmp/x/metrics')
     >>> headline_root(compose(["eval.headline=null"])) is None
     True
+    >>> from pipelines.config import ROOT
+    >>> str(headline_root(compose([f"eval.out_root={ROOT}/reports/eval/"])))   # the default, spelt absolute
+    'reports/metrics/eval'
     """
     root = cfg.eval.get("headline")
     if root in (None, "null"):
         return None
-    if str(root) == DEFAULT_HEADLINE and str(cfg.eval.out_root).rstrip("/") != DEFAULT_OUT_ROOT:
+    # compared as resolved paths: `eval.out_root=/abs/path/to/repo/reports/eval` is the default, not a move
+    same = repo_path(root).resolve() == repo_path(DEFAULT_HEADLINE).resolve()
+    if same and repo_path(cfg.eval.out_root).resolve() != repo_path(DEFAULT_OUT_ROOT).resolve():
         return Path(cfg.eval.out_root) / "metrics"
     return Path(root)
 

@@ -11,6 +11,7 @@ scenes:
   parts:
     train: {scenes: 40}
     pretrain: {scenes: 10}
+    pretrain_tasks: {scenes: 13}   # one table of each L1 task
     val: {scenes: 8}
     test_id: {scenes: 8}
     test_l2: {scenes: 5}

@@ -1,6 +1,6 @@
 # Stage `scenes` (pipelines/scenes.py): rendered scenes + ground truth for refexp and vision pretraining.
-# Default profile: 4300 scenes (4000 train: at 600, GCMP memorised its 1,180 by-name rows) in ~2 min on one
-# core, ~34 MB. Paper profile (conf/experiment/paper.yaml):
+# Default profile: 10300 scenes (4000 train: at 600, GCMP memorised its 1,180 by-name rows; 6000 pretrain for the
+# vision tower; 300 val / test) in ~4 min on one core, ~75 MB. Paper profile (conf/experiment/paper.yaml):
 # train 20000, val 1000, test 2000 L1 + 1000 L2 + 1000 L3 = 25000 scenes (~12 min on one core, ~200 MB).
 out_dir: data/scenes                 # the stage's out (rewritten completely, written aside then moved)
 metrics: reports/data/scenes.json    # per split and level: counts, objects, shapes, textures (an ordinary output)
@@ -25,9 +25,10 @@ parts:
   # so the tower learns textures, not "which pool goes with which role" (L2 swaps the pools)
   pretrain: {split: pretrain, level: L1, scenes: 3000, seed_start: 10000, mix_pools: true}
   # tasks: true takes a pretrain part's scenes from the L1 tasks' own tables (the sweeps' small blocks, lines and
-  # three-sided rectangles, which the sampler never draws). Measured (README, the vision tower row): shape 93.3,
-  # texture 99.3 on test L1 with this part added; off until the whole DAG is rerun on it:
-  # pretrain_tasks: {split: pretrain, level: L1, scenes: 3000, seed_start: 13000, tasks: true}
+  # three-sided rectangles, which the sampler never draws; seed k -> task k mod 13). Measured on 2026-12-25 against
+  # the tower without it (README, the vision tower row): test L1 shape 92.0 -> 93.3, texture 98.7 -> 99.3; the
+  # captioner on it 47.7 -> 60.2 per sub-instruction. ~25 ms a scene, ~1.3 min for the 3000.
+  pretrain_tasks: {split: pretrain, level: L1, scenes: 3000, seed_start: 13000, tasks: true}
   val:     {split: val, level: L1, scenes: 60, seed_start: 20000}
   test_id: {split: test, level: L1, scenes: 120, seed_start: 40000}
   test_l2: {split: test, level: L2, scenes: 60, seed_start: 60000}
