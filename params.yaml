@@ -498,6 +498,7 @@ captioner:
     min_split: 2.0
     relative_positions: true
     align_sentences: true
+    count_sentences: keyframes
     place_words:
     - left
     - middle

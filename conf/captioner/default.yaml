@@ -72,6 +72,11 @@ model:                                  # pipelines.models.captioner.CaptionerCo
   align_sentences: true                 # slots: the decoder's state in sentence k also reads transition k's two slots
                                         # (the k-th move; without it hanoi's pegs were written from the language prior:
                                         # one sequence for every video, its training videos' too)
+  count_sentences: keyframes            # slots: one sentence per key-frame transition with a change (no end before the
+                                        # last, a new item after it ends the list; free: the decoder decides). On the
+                                        # task-table tower's model (2026-12-25, one decoding of the same weights): vima
+                                        # 60.2 -> 62.5% per sub-instruction (list length 85 -> 98.5%), ravens 38 -> 39,
+                                        # L2 / L3 22 -> 22
   place_words: [left, middle, right]    # slots: a place named by its position in a row ("the left peg": a word of
   place_nouns: [peg]                    # place_words before a noun of place_nouns) is the pointer word [POS]: copied
                                         # from where the moved slot's object went relative to the span of the video's

@@ -338,6 +338,8 @@ class CaptionerConfig:
     min_split: float = 2.0                     # split_moves: cells between the two groups at which it is a move
     relative_positions: bool = False           # slots only: also embed each slot's place relative to the video's span
     align_sentences: bool = False              # slots only: sentence k reads the slots of key-frame transition k
+    count_sentences: str = "free"              # slots only: free (the decoder ends the list) | keyframes (one sentence
+                                               # per key-frame transition: see sentence_budget)
     place_words: list[str] = field(default_factory=list)  # slots only (else inert): place words along the columns
     place_nouns: list[str] = field(default_factory=list)  # ("left", "middle", "right" + "peg"): copied, see PLACE_POINTER
     region_words: list[str] = field(default_factory=list)  # slots only: the 9 table regions, row-major (REGION_POINTER)
@@ -381,6 +383,8 @@ class CaptionerConfig:
         for k, v in self.palette.items():
             if len(v) != 3 or not all(0 <= c <= 255 for c in v):
                 raise ValueError(f"captioner.palette[{k!r}] must be an RGB triple in 0..255, got {v}")
+        if self.count_sentences not in ("free", "keyframes"):
+            raise ValueError(f"captioner.count_sentences must be free or keyframes, got {self.count_sentences!r}")
         bad = sorted(set(self.keyframes) - {"rest_threshold", "min_rest", "motion_threshold", "min_gap", "stride"})
         if bad:
             raise ValueError(f"captioner.keyframes: unknown options {bad}")
@@ -903,6 +907,27 @@ class TowerFrameEncoder(nn.Module):
         r = self.reduce(cells)                                               # (B, gh * gw, c)
         r = r.reshape(b, gh // mh, mh, gw // mw, mw, -1).permute(0, 1, 3, 2, 4, 5)
         return BaseModelOutput(last_hidden_state=r.reshape(b, self.tokens, -1))
+
+
+def sentence_budget(valid: torch.Tensor, frames: int) -> torch.Tensor:
+    """(B,) how many sentences each video's caption must have: one per key-frame transition in which
+    something changed (``valid`` (B, 2 K): the slot table's moved / base slots with change, frame k's at
+    2 k and 2 k + 1; a padded frame repeats the last and changes nothing), at least 1; -1 (no budget: the
+    decoder ends the list) where all ``frames`` frames are there and each shows a change, as a video with
+    more key frames than ``frames`` is subsampled to them and its moves cannot be counted.
+
+    >>> valid = torch.tensor([[0, 0, 1, 1, 1, 0, 0, 0],    # frames a b c c: two moves, then a pad
+    ...                       [0, 0, 1, 0, 0, 1, 1, 1],    # four frames, three moves
+    ...                       [0, 0, 0, 0, 0, 0, 0, 0]]).bool()
+    >>> sentence_budget(valid, frames=4).tolist(), sentence_budget(valid, frames=8).tolist()
+    ([2, -1, 1], [2, 3, 1])
+    """
+    if valid.ndim != 2 or valid.shape[1] % len(SLOT_ROLES):
+        raise ValueError(f"sentence_budget: expected (B, 2 K) slot flags, got shape {tuple(valid.shape)}")
+    k = valid.shape[1] // len(SLOT_ROLES)
+    moves = valid.reshape(valid.shape[0], k, len(SLOT_ROLES)).any(-1)[:, 1:].sum(1)     # (B,)
+    free = (moves == k - 1) & (k >= frames) & (k > 1)
+    return torch.where(free, torch.full_like(moves, -1), moves.clamp(min=1))
 
 
 def sentence_slots(input_ids: torch.Tensor, number_ids: torch.Tensor, h_slots: torch.Tensor) -> torch.Tensor:
@@ -1476,6 +1501,9 @@ class Captioner(nn.Module):
         evidence = self.frame_encoder.video_evidence(pixel_values)   # once: every step reads the same frames
         table = self.slot_table(pixel_values, names, evidence)
         banned = self.banned_ids(names)
+        budget = (sentence_budget(table["valid"], self.config.frames) if self.config.count_sentences == "keyframes"
+                  else None)
+        numbers = torch.tensor(sorted(i for w, i in tok.get_vocab().items() if _NUMBER.fullmatch(w)), dtype=torch.long)
         ids = torch.full((b, 1), _bos(tok), dtype=torch.long, device=pixel_values.device)
         done = torch.zeros(b, dtype=torch.bool)
         pointers = torch.full((b, 0), -1, dtype=torch.long)
@@ -1486,7 +1514,14 @@ class Captioner(nn.Module):
             logits = self.base.output(h_last[:, -1])
             if banned.numel():
                 logits[:, banned] = -math.inf
+            over = None
+            if budget is not None:   # one sentence per move: no end before the last; a new item after it ends the list
+                said = torch.isin(ids, numbers).sum(1)
+                logits[(budget >= 0) & (said < budget), _eos(tok)] = -math.inf
+                over = (budget >= 0) & (said >= budget)
             nxt = logits.argmax(-1)
+            if over is not None:
+                nxt = torch.where(over & torch.isin(nxt, numbers), torch.full_like(nxt, _eos(tok)), nxt)
             slot = self._pointer_logits(h_last, h_slots, table["valid"])[:, 0].argmax(-1)
             nxt = nxt.masked_fill(done, tok.pad_token_id)
             pointers = torch.cat([pointers, torch.where(torch.isin(nxt, ptr_ids), slot, -1)[:, None]], 1)

@@ -379,6 +379,33 @@ def test_cached_decoding_steps_equal_the_full_forward_at_every_position():
     assert cache.get_seq_length() == m.image_tokens + ids.shape[1]
 
 
+def test_counted_sentences_end_the_list_at_the_number_of_moves_the_key_frames_show():
+    """count_sentences=keyframes: a model that learned to write two sentences writes one for a video whose
+    key frames show one move (its wish to start sentence 2 ends the list), and may not end a video with two
+    moves after one; free decoding keeps what the model writes."""
+    two = "1. put the [TEX] [SHP] into the [TEX] [SHP] 2. put the [TEX] [SHP] into the [TEX] [SHP]"
+    m = _slot_model()
+    m.config.max_new_tokens = 24
+    imgs = torch.rand(2, 1, 3, *IMAGE, generator=torch.Generator().manual_seed(0)).repeat(1, 3, 1, 1, 1)
+    imgs[:, 2, :, 8:24, 16:40] = 1.0                 # frames a a b: one move (the last transition)
+    b = {"pixel_values": m.pixel_values(imgs)}
+    assert m.slot_table(b["pixel_values"])["valid"].reshape(2, 3, 2).any(-1).tolist() == [[False, False, True]] * 2
+    enc = m.encode_texts([two] * 2)
+    is_ptr = torch.isin(enc["input_ids"], torch.tensor(m.pointer_ids))
+    labels = torch.full_like(enc["input_ids"], -100)
+    labels[is_ptr] = torch.tensor([4, 4, 5, 5] * 4)
+    _overfit(m, {"pixel_values": b["pixel_values"], "pointer_labels": labels, **enc}, 60)
+    m.eval()
+    free = m.decode_slots(b["pixel_values"])
+    assert [w for w in free[0].words if w.endswith(".")] == ["1.", "2."]          # what it learned
+    m.config.count_sentences = "keyframes"
+    counted = m.decode_slots(b["pixel_values"])
+    assert [w for w in counted[0].words if w.endswith(".")] == ["1."]
+    assert counted[0].words == free[0].words[:len(counted[0].words)]            # the same first sentence, then the end
+    with pytest.raises(ValueError, match="count_sentences"):
+        CaptionerConfig(count_sentences="exact")
+
+
 def test_slots_need_the_tower_and_its_tags():
     with pytest.raises(ValueError):
         CaptionerConfig(slots=True, git_source="microsoft/git-base", vision_source="git")
