@@ -56,7 +56,9 @@ class Part:
     (:func:`pipelines.datasets.scenes.nest_objects`); ``tasks``: each scene is the initial table of an
     episode of one of the level's tasks (seed k: task k mod n, in the suite's order), so the tower also
     sees the objects only tasks place (small blocks, lines, three-sided rectangles: the sweeps) as the
-    tasks place them (``pretrain`` only; ``mix_pools`` and ``nest`` do not apply)."""
+    tasks place them (``pretrain`` only; ``mix_pools`` and ``nest`` do not apply); ``suite``: another suite's
+    tasks (its first, training level only: ravens' ``seen``), whose objects the tower then also learns (the
+    kits, beads, pegs and disks of the ravens tasks); empty: the stage's suite."""
 
     name: str
     split: str
@@ -66,6 +68,7 @@ class Part:
     mix_pools: bool = False
     nest: float = 0.0
     tasks: bool = False
+    suite: str = ""
 
     @property
     def seeds(self) -> range:
@@ -78,7 +81,7 @@ _abs = repo_path  # one definition: pipelines.config.repo_path
 def parts(cfg: DictConfig) -> list[Part]:
     """The validated parts of ``cfg.scenes.parts``; errors name the field."""
     from pipelines.datasets.scenes import SPLITS
-    from pipelines.tasks.suite import suite_of
+    from pipelines.tasks.suite import load_suite, suite_of
 
     suite = suite_of(cfg)
     ids = set(cfg.scenes.in_distribution)
@@ -96,9 +99,26 @@ def parts(cfg: DictConfig) -> list[Part]:
             raise ValueError(f"{where} lacks {sorted(missing)}")
         if p["split"] not in SPLITS:
             raise ValueError(f"{where}.split must be one of {list(SPLITS)}, got {p['split']!r}")
-        if p["level"] not in suite.levels:
-            raise ValueError(f"{where}.level: unknown level {p['level']!r}; valid: {suite.level_names()}")
-        if p["split"] in ("train", "pretrain", "val") and p["level"] not in ids:
+        other = p.get("suite") or ""
+        if other and other != suite.name:
+            if not isinstance(other, str):
+                raise ValueError(f"{where}.suite must be a suite's name, got {other!r}")
+            if not p.get("tasks"):
+                raise ValueError(f"{where}.suite: only a tasks part takes its scenes from another suite "
+                                 f"({other!r}); the sampler draws from {suite.name!r}'s levels")
+            try:
+                osuite = load_suite(other)
+            except KeyError as exc:
+                raise ValueError(f"{where}.suite: {exc.args[0]}") from exc
+            first = osuite.level_names()[0]
+            if p["level"] != first:
+                raise ValueError(f"{where}.level: another suite's tables come from its first (training) level "
+                                 f"{first!r} only, got {p['level']!r}: its other levels hold out objects")
+        else:
+            other = ""
+            if p["level"] not in suite.levels:
+                raise ValueError(f"{where}.level: unknown level {p['level']!r}; valid: {suite.level_names()}")
+        if p["split"] in ("train", "pretrain", "val") and p["level"] not in ids and not other:
             raise ValueError(f"{where}: split {p['split']} must use an in-distribution level "
                              f"{sorted(ids)}, got {p['level']!r}")
         for k in ("scenes", "seed_start"):
@@ -107,10 +127,10 @@ def parts(cfg: DictConfig) -> list[Part]:
         if p["seed_start"] + p["scenes"] > MAX_DATASET_SEED:
             raise ValueError(f"{where}: seeds {p['seed_start']}..{p['seed_start'] + p['scenes'] - 1} reach "
                              f"{MAX_DATASET_SEED}, where evaluation seeds start")
-        unknown = set(p) - {"split", "level", "scenes", "seed_start", "mix_pools", "nest", "tasks"}
+        unknown = set(p) - {"split", "level", "scenes", "seed_start", "mix_pools", "nest", "tasks", "suite"}
         if unknown:
             raise ValueError(f"{where}: unknown keys {sorted(unknown)}; valid: split, level, scenes, seed_start, "
-                             f"mix_pools, nest, tasks")
+                             f"mix_pools, nest, tasks, suite")
         if not isinstance(p.get("tasks", False), bool):
             raise ValueError(f"{where}.tasks must be true or false, got {p['tasks']!r}")
         if p.get("tasks") and p["split"] != "pretrain":
@@ -128,12 +148,12 @@ def parts(cfg: DictConfig) -> list[Part]:
                              f"{p['split']!r}): refexp's expressions assume objects lying apart")
         if p["scenes"]:  # a part of 0 scenes is switched off
             out.append(Part(name, p["split"], p["level"], p["scenes"], p["seed_start"],
-                            bool(p.get("mix_pools", False)), float(nest), bool(p.get("tasks", False))))
+                            bool(p.get("mix_pools", False)), float(nest), bool(p.get("tasks", False)), other))
     if not out:
         raise ValueError("scenes.parts: every part has 0 scenes")
     for a in out:
         for b in out:
-            if a.name < b.name and a.level == b.level and set(a.seeds) & set(b.seeds):
+            if a.name < b.name and (a.suite, a.level) == (b.suite, b.level) and set(a.seeds) & set(b.seeds):
                 raise ValueError(f"scenes.parts.{a.name} and scenes.parts.{b.name} share seeds of level "
                                  f"{a.level}: the same scenes would be in both")
     return sorted(out, key=lambda p: (SPLITS.index(p.split), list(raw).index(p.name)))
@@ -196,7 +216,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     from pipelines.datasets.scenes import FORMAT, camera_models, render_scene, staged_output, write_json, write_shard
     from pipelines.sim import textures as tex
     from pipelines.sim.shapes import shape_names
-    from pipelines.tasks.suite import suite_of
+    from pipelines.tasks.suite import load_suite, suite_of
 
     sc = cfg.scenes
     plan = parts(cfg)
@@ -228,17 +248,19 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                     rows.clear()
 
             for part in (p for p in plan if p.split == split):
-                level = suite.level(part.level)
+                psuite = load_suite(part.suite) if part.suite else suite
+                level = psuite.level(part.level)
+                label = f"{part.suite}/{part.level}" if part.suite else part.level   # ravens/seen
                 for seed in part.seeds:
-                    objs = (task_table(suite, level, seed, wcfg) if part.tasks else
+                    objs = (task_table(psuite, level, seed, wcfg) if part.tasks else
                             smp.sample(level, seed, wcfg, mix_pools=part.mix_pools, nest=part.nest))
                     rec = render_scene(objs, wcfg, settle=bool(sc.settle))
-                    rows.append({"scene_id": f"{split}-{part.level}-{seed:05d}", "split": split,
-                                 "level": part.level, "distribution": "id" if part.level in ids else "ood",
+                    rows.append({"scene_id": f"{split}-{label.replace('/', '-')}-{seed:05d}", "split": split,
+                                 "level": label, "distribution": "id" if part.level in ids or part.suite else "ood",
                                  "seed": seed, **rec})
                     info["scenes"] += 1
                     info["objects"] += len(objs)
-                    info["levels"][part.level] += 1
+                    info["levels"][label] += 1
                     info["shapes"].update(o.shape for o in objs)
                     info["textures"].update(o.texture for o in objs)
                     info["repeated_shape"] += len({o.shape for o in objs}) < len(objs)

@@ -226,6 +226,45 @@ def test_a_tasks_part_stores_the_tasks_own_tables_with_their_ground_truth(tmp_pa
     assert sorted(o["shape"] for o in rows[1]["objects"]) == sorted(o.shape for o in nxt.objects)
 
 
+def test_a_tasks_part_of_another_suite_stores_its_tables_under_that_suite(tmp_path):
+    """``suite: ravens`` on a tasks part: ravens' training-level tables (beads, pegs, kits) reach the tower's
+    pretrain scenes, labelled ``ravens/seen`` (its level names are not vima's) and counted in distribution."""
+    from pipelines.tasks.base import get_task
+
+    ravens = load_suite("ravens")
+    seen = ravens.level("seen")
+    names = [t for t in ravens.task_order if t in seen.tasks]
+    parts = {**PARTS, "rv": {"split": "pretrain", "level": "seen", "scenes": len(names), "seed_start": 700,
+                             "tasks": True, "suite": "ravens"}}
+    scenes.run(tiny_cfg(tmp_path, parts))
+    rows = [r for r in SceneStore(tmp_path / "scenes").rows("pretrain") if r["level"] == "ravens/seen"]
+    assert [r["seed"] for r in rows] == list(range(700, 700 + len(names)))
+    assert {r["distribution"] for r in rows} == {"id"} and rows[0]["scene_id"] == "pretrain-ravens-seen-00700"
+    for r in rows:
+        want = get_task("ravens", names[r["seed"] % len(names)]).sample(seen, r["seed"])
+        assert sorted(o["shape"] for o in r["objects"]) == sorted(o.shape for o in want.objects)
+    assert {"bead", "peg_stand", "kit"} <= {o["shape"] for r in rows for o in r["objects"]}
+
+
+@pytest.mark.parametrize("change,match", [
+    ({"train": {"split": "pretrain", "level": "seen", "tasks": True, "suite": "ravens"}}, None),
+    ({"train": {"split": "pretrain", "level": "seen", "suite": "ravens"}},
+     r"scenes.parts.train.suite: only a tasks part takes its scenes from another suite"),
+    ({"train": {"split": "pretrain", "level": "unseen", "tasks": True, "suite": "ravens"}},
+     r"scenes.parts.train.level: another suite's tables come from its first \(training\) level 'seen'"),
+    ({"train": {"split": "pretrain", "level": "L1", "tasks": True, "suite": "calvin"}},
+     r"scenes.parts.train.suite: unknown suite 'calvin'"),
+])
+def test_another_suites_part_is_validated(tmp_path, change, match):
+    parts = {k: {**v, **(change.get(k) or {})} for k, v in PARTS.items()}
+    cfg = tiny_cfg(tmp_path, parts)
+    if match is None:
+        assert [p.suite for p in scenes.parts(cfg) if p.name == "train"] == ["ravens"]
+    else:
+        with pytest.raises(ValueError, match=match):
+            scenes.parts(cfg)
+
+
 @pytest.mark.parametrize("change,match", [
     ({"train": {"mix_pools": "yes"}}, r"scenes.parts.train.mix_pools must be true or false"),
     ({"train": {"pools": "mixed"}}, r"scenes.parts.train: unknown keys \['pools'\]"),
