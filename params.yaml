@@ -356,7 +356,8 @@ gcmp:
     size_min: 8.0
     size_max: 72.0
     max_boxes: 6
-    aux_weight: 0.5
+    aux_weight: 4.0
+    aux_pointer: false
     box_readout: features
     tag_heads:
     - texture
@@ -380,6 +381,7 @@ gcmp:
     enabled: true
     kinds:
     - name
+    - attribute
     train:
       max_steps: 1200
       max_minutes: 30.0
@@ -404,6 +406,7 @@ gcmp:
     - attribute
     - spatial
     - knowledge
+    replay: null
     lora_lr_scale: 1.0
     modules_lr_scale: 0.5
     train:

@@ -3,10 +3,10 @@
 Recipe (default profile, the paper's in miniature): the vision tower comes from
 ``pretrain_vision`` (models/vision/) and stays frozen; phase ``base`` trains the projector, the
 pointer heads and the whole small T5 (built from config, word embeddings initialised from
-all-MiniLM-L6-v2's) on the references of ``gcmp.base.kinds`` (by name; all four kinds there trained
-worse at equal steps, conf/gcmp/default.yaml); phase ``adapt`` wraps the T5 with LoRA (r = 8 on the
-attention's q and v) and trains the LoRA weights plus the projector and heads on all four kinds
-(name, attribute, spatial, knowledge). The ``paper`` profile (conf/experiment/paper.yaml)
+all-MiniLM-L6-v2's) on the references of ``gcmp.base.kinds`` (by name and by attribute: all four kinds
+there trained worse at equal steps, by name alone too, conf/gcmp/default.yaml); phase ``adapt`` wraps
+the T5 with LoRA (r = 8 on the attention's q and v) and trains the LoRA weights plus the projector
+and heads on all four kinds (name, attribute, spatial, knowledge). The ``paper`` profile (conf/experiment/paper.yaml)
 loads the published tower and flan-t5 by hub id or path, keeps them frozen and runs the
 ``adapt`` phase alone with the paper's hyper-parameters.
 
@@ -256,12 +256,42 @@ def _phase(cfg: DictConfig, name: str, rows: RefexpRows, cells, **kw):
     pc = cfg.gcmp[name]
     tc = TrainConfig.from_dict(OmegaConf.to_container(pc.train, resolve=True))
     kinds = list(pc.kinds)
+    replay = replay_factors(pc.get("replay"), kinds, f"gcmp.{name}.replay")
     sub = rows.select(kinds=kinds)
     if not len(sub):
         raise ValueError(f"gcmp.{name}.kinds {kinds}: no training rows of these kinds")
-    log.info("gcmp phase %s: %d rows (%s), %d steps", name, len(sub), ",".join(kinds), tc.max_steps)
-    return Phase(name, tc, Batches(sub, cells, tc.batch_size, tc.seed),
-                 fingerprint={"kinds": kinds, "rows": len(sub)}, **kw)
+    if replay:
+        sub = sub.select(idx=[i for i in range(len(sub)) for _ in range(replay.get(sub.kinds[i], 1))])
+    log.info("gcmp phase %s: %d rows (%s%s), %d steps", name, len(sub), ",".join(kinds),
+             f"; replayed {replay}" if replay else "", tc.max_steps)
+    fp: dict[str, Any] = {"kinds": kinds, "rows": len(sub)}
+    if replay:
+        fp["replay"] = replay
+    return Phase(name, tc, Batches(sub, cells, tc.batch_size, tc.seed), fingerprint=fp, **kw)
+
+
+def replay_factors(spec: Any, kinds: Sequence[str], where: str) -> dict[str, int]:
+    """``{kind: k}``: each row of that kind appears k times in the phase's epoch (k >= 1; the others once).
+
+    >>> replay_factors({"name": 3}, ["name", "spatial"], "gcmp.adapt.replay")
+    {'name': 3}
+    >>> replay_factors(None, ["name"], "x")
+    {}
+    """
+    if spec is None:
+        return {}
+    spec = OmegaConf.to_container(spec) if isinstance(spec, DictConfig) else spec
+    if not isinstance(spec, dict):
+        raise ValueError(f"{where} must be a mapping kind -> repeat count (e.g. {{name: 3}}), got {spec!r}")
+    out = {}
+    for k, v in spec.items():
+        if k not in kinds:
+            raise ValueError(f"{where}: kind {k!r} is not among the phase's kinds {list(kinds)}")
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise ValueError(f"{where}.{k} must be an integer >= 1, got {v!r}")
+        if v > 1:
+            out[str(k)] = v
+    return out
 
 
 def lora_param_groups(model, cfg: DictConfig) -> list[dict[str, Any]]:
@@ -425,6 +455,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
     cfg = with_group(cfg, "gcmp")
     gc = cfg.gcmp
+    for ph in ("base", "adapt"):  # fail before the data and the tower load
+        replay_factors(gc[ph].get("replay"), list(gc[ph].kinds), f"gcmp.{ph}.replay")
     if gc.get("threads"):
         torch.set_num_threads(int(gc.threads))
     t_start = time.perf_counter()

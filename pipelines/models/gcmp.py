@@ -102,6 +102,8 @@ class GCMPConfig:
     size_max: float = 72.0                     # px: largest
     max_boxes: int = 6                         # at most this many boxes per answer
     aux_weight: float = 0.5                    # weight of the per-cell referent loss (location format)
+    aux_pointer: bool = False                  # add the per-cell referent logit to every pointer slot's logits
+    #   (the grounding the aux loss trains then votes in the pointer directly, as GLIP's alignment scores do)
     max_text_tokens: int = 64                  # generation limit for the text format
     box_readout: str = "features"              # offset / size readout from the pointed cell's tower "features"
     #   or from the tower's dense "box_head" predictions (needs our tower)
@@ -514,6 +516,8 @@ class GCMP(nn.Module):
         emb = self.t5.shared.weight[self.answer_ids]                          # (A, d)
         other = (dec * d ** -0.5) @ emb[[0, *range(1 + self.n_cells, emb.shape[0])]].T   # (B, L, 1 + n_other)
         ptr = self.pointer_q(dec) @ self.pointer_k(enc_cells).transpose(1, 2) / math.sqrt(d)  # (B, L, N)
+        if self.config.aux_pointer:
+            ptr = ptr + self.aux(enc_cells).transpose(1, 2)                           # (B, 1, N): every slot
         box = other[..., 1:]
         if pointed is not None:
             box = box + self.box_readout(pointed)

@@ -266,3 +266,46 @@ def test_tag_anchors_put_the_towers_class_names_on_image_tokens():
     apply_lora(m)
     assert not m.tag_gate.requires_grad  # frozen with the LM in the LoRA phase
     assert torch.isfinite(m.loss({**_batch(m), "images": torch.rand(2, 3, 128, 256)})[0])
+
+
+def test_aux_pointer_adds_the_referent_logit_to_every_pointer_slot():
+    """With ``aux_pointer`` the pointer logits move by exactly the aux head's per-cell logit."""
+    plain, voted = tiny_model(), tiny_model(aux_pointer=True)
+    voted.load_state_dict(plain.state_dict())
+    b = _batch(plain)
+    cells = plain.encode_image(b["images"])
+    enc, _, raw = plain.encode(cells, b["input_ids"], b["attention_mask"])
+    n = plain.n_cells
+    dec = torch.randn(2, 3, plain.d_model, generator=torch.Generator().manual_seed(1))
+    lp = plain.answer_logits(dec, enc[:, :n])
+    lv = voted.answer_logits(dec, enc[:, :n])
+    aux = plain.aux(enc[:, :n]).squeeze(-1)                      # (B, N)
+    ptr = slice(1, 1 + n)
+    assert torch.allclose(lv[..., ptr] - lp[..., ptr], aux[:, None, :].expand(-1, 3, -1), atol=1e-5)
+    assert torch.equal(lv[..., :1], lp[..., :1]) and torch.equal(lv[..., 1 + n:], lp[..., 1 + n:])
+    loss, _ = voted.loss(b)
+    loss.backward()
+    assert voted.aux.weight.grad is not None and torch.isfinite(loss)
+
+
+def test_replay_repeats_the_rows_of_a_kind_and_rejects_bad_specs():
+    import pytest
+    from omegaconf import OmegaConf
+
+    from pipelines import train_gcmp
+
+    assert train_gcmp.replay_factors(OmegaConf.create({"name": 3, "spatial": 1}), ["name", "spatial"], "w") == \
+        {"name": 3}
+    for bad, msg in (({"colour": 2}, "not among"), ({"name": 0}, ">= 1"), ({"name": 1.5}, ">= 1"),
+                     ({"name": True}, ">= 1"), ([2], "mapping")):
+        with pytest.raises(ValueError, match=msg):
+            train_gcmp.replay_factors(bad, ["name", "spatial"], "gcmp.adapt.replay")
+    rows = train_gcmp.RefexpRows.from_records(
+        [{"image": b"", "scene_id": "s", "ref_exp": q, "coordinates": [[1, 2, 3, 4]], "kind": k,
+          "complexity": "simple", "level": "L1", "distribution": "id", "target_indices": [0]}
+         for q, k in (("the red block", "name"), ("the leftmost block", "spatial"))])
+    cfg = OmegaConf.create({"gcmp": {"adapt": {"kinds": ["name", "spatial"], "replay": {"name": 3},
+                                               "train": {"max_steps": 2, "batch_size": 2}}}})
+    phase = train_gcmp._phase(cfg, "adapt", rows, None)
+    assert sorted(phase.batch_fn.rows.queries) == ["the leftmost block"] + ["the red block"] * 3
+    assert phase.fingerprint["replay"] == {"name": 3}
